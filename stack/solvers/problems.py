@@ -1,0 +1,163 @@
+"""Problem and solution types shared by every solver backend.
+
+The controller builds a problem (so tests and benchmarks can inspect it) and hands it to a
+persistent backend object that solves it. Two problem shapes occur on the per-tick path:
+
+- :class:`LinearProgram` — the gait LP (paper eq. 8) in minimisation form: a few
+  variables, a box and **one** equality row.
+- :class:`BoxQP` — the contact-force QP (paper eq. 12) over the pyramid coefficients λ:
+  a least-squares cost ``‖A x − b‖²`` with box bounds, where each upper bound is either
+  ``0`` (variable switched off: breaking finger, lost contact) or ``+inf``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+class ProblemError(ValueError):
+    """A problem was built with wrong shapes, non-finite data or inconsistent bounds."""
+
+
+def _vector(name: str, value, n: int | None = None, allow_inf: bool = False) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim != 1:
+        raise ProblemError(f"{name} must be a 1-D array, got shape {arr.shape}")
+    if n is not None and arr.shape[0] != n:
+        raise ProblemError(f"{name} must have length {n}, got {arr.shape[0]}")
+    bad = np.isnan(arr) if allow_inf else ~np.isfinite(arr)
+    if bad.any():
+        raise ProblemError(f"{name} has non-finite entries at {np.flatnonzero(bad).tolist()}")
+    return arr
+
+
+@dataclass(frozen=True)
+class LinearProgram:
+    """``min cᵀx  s.t.  lb ≤ x ≤ ub,  a_eqᵀ x = b_eq`` (one equality row).
+
+    Attributes:
+        c: Cost vector, shape (n,).
+        a_eq: The single equality row, shape (n,).
+        b_eq: Right-hand side of the equality.
+        lb: Lower bounds, shape (n,), finite.
+        ub: Upper bounds, shape (n,), finite, ``ub ≥ lb``.
+    """
+
+    c: np.ndarray
+    a_eq: np.ndarray
+    b_eq: float
+    lb: np.ndarray
+    ub: np.ndarray
+
+    def __post_init__(self) -> None:
+        c = _vector("c", self.c)
+        n = c.shape[0]
+        object.__setattr__(self, "c", c)
+        object.__setattr__(self, "a_eq", _vector("a_eq", self.a_eq, n))
+        object.__setattr__(self, "lb", _vector("lb", self.lb, n))
+        object.__setattr__(self, "ub", _vector("ub", self.ub, n))
+        b = float(self.b_eq)
+        if not np.isfinite(b):
+            raise ProblemError("b_eq must be finite")
+        object.__setattr__(self, "b_eq", b)
+        if (self.ub < self.lb).any():
+            raise ProblemError(f"ub < lb at {np.flatnonzero(self.ub < self.lb).tolist()}")
+
+    @property
+    def n(self) -> int:
+        return self.c.shape[0]
+
+    def violation(self, x: np.ndarray) -> float:
+        """Largest constraint violation of ``x`` (box and equality) [same units as x]."""
+        x = np.asarray(x, dtype=float)
+        box = max(float(np.max(self.lb - x, initial=0.0)), float(np.max(x - self.ub, initial=0.0)))
+        return max(box, abs(float(self.a_eq @ x) - self.b_eq))
+
+    def is_feasible(self, tol: float = 0.0) -> bool:
+        """Whether the plane ``a_eqᵀx = b_eq`` meets the box (interval arithmetic)."""
+        lo = np.minimum(self.a_eq * self.lb, self.a_eq * self.ub).sum()
+        hi = np.maximum(self.a_eq * self.lb, self.a_eq * self.ub).sum()
+        return lo - tol <= self.b_eq <= hi + tol
+
+
+@dataclass(frozen=True)
+class BoxQP:
+    """``min ‖A x − b‖²  s.t.  lb ≤ x ≤ ub`` written also as ``½ xᵀH x + gᵀx``.
+
+    ``H = 2 AᵀA`` and ``g = −2 Aᵀb`` are derived; the constant ``‖b‖²`` is dropped from
+    :meth:`objective`. Upper bounds are ``0`` or ``+inf`` for the force QP (eq. 12e with
+    switched-off contacts), but backends other than ``exact`` accept any ``ub ≥ lb``.
+
+    Attributes:
+        A: Least-squares matrix, shape (m, n).
+        b: Least-squares target, shape (m,).
+        lb: Lower bounds, shape (n,), finite.
+        ub: Upper bounds, shape (n,), finite or ``+inf``.
+    """
+
+    A: np.ndarray
+    b: np.ndarray
+    lb: np.ndarray
+    ub: np.ndarray
+    H: np.ndarray = field(init=False, repr=False)
+    g: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        A = np.asarray(self.A, dtype=float)
+        if A.ndim != 2 or not np.isfinite(A).all():
+            raise ProblemError(f"A must be a finite 2-D array, got shape {A.shape}")
+        m, n = A.shape
+        object.__setattr__(self, "A", A)
+        object.__setattr__(self, "b", _vector("b", self.b, m))
+        object.__setattr__(self, "lb", _vector("lb", self.lb, n))
+        ub = _vector("ub", self.ub, n, allow_inf=True)
+        if np.isneginf(ub).any() or (ub < self.lb).any():
+            raise ProblemError("ub must be >= lb and not -inf")
+        object.__setattr__(self, "ub", ub)
+        object.__setattr__(self, "H", 2.0 * A.T @ A)
+        object.__setattr__(self, "g", -2.0 * A.T @ self.b)
+
+    @property
+    def n(self) -> int:
+        return self.A.shape[1]
+
+    def objective(self, x: np.ndarray) -> float:
+        """``½ xᵀH x + gᵀx`` (= ``‖Ax − b‖² − ‖b‖²``)."""
+        x = np.asarray(x, dtype=float)
+        return float(0.5 * x @ self.H @ x + self.g @ x)
+
+    def violation(self, x: np.ndarray) -> float:
+        """Largest bound violation of ``x``."""
+        x = np.asarray(x, dtype=float)
+        return max(float(np.max(self.lb - x, initial=0.0)), float(np.max(x - self.ub, initial=0.0)))
+
+
+@dataclass(frozen=True)
+class Solution:
+    """What a backend returns.
+
+    Attributes:
+        x: Primal solution (a copy owned by the caller), or ``None`` if none was found.
+        status: ``"solved"``, ``"infeasible"``, ``"max_iter"`` or ``"error"``.
+        solver: Backend name.
+        objective: Objective value at ``x`` (problem's own convention), NaN without x.
+        violation: Largest constraint violation of ``x``, NaN without x.
+        iterations: Iterations reported by the backend (0 for closed-form methods).
+        solve_time_s: Wall time of the backend call [s] (update + solve + copy).
+        message: Backend-specific detail for errors.
+    """
+
+    x: np.ndarray | None
+    status: str
+    solver: str
+    objective: float = float("nan")
+    violation: float = float("nan")
+    iterations: int = 0
+    solve_time_s: float = 0.0
+    message: str = ""
+
+    @property
+    def success(self) -> bool:
+        return self.status == "solved" and self.x is not None
