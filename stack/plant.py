@@ -67,7 +67,8 @@ class ObjectSpec:
 class ActuatorSpec:
     """Motor and joint-level torque loop (paper Sec. 2: PID, faster than the controller).
 
-    Motor: first-order lag ``T dτ_m/dt = u − τ_m`` with output clipped to ``±effort``.
+    Motor: first-order lag with back-EMF loss ``T dτ_m/dt = u − τ_m − k_emf q̇`` with
+    output clipped to ``±effort`` (the loss is what the integral term rejects).
     PID on the torque-sensor error ``e = τ_cmd − τ_m``: ``u = τ_cmd + kp e + ki ∫e − kd dτ_m/dt``.
 
     Attributes:
@@ -75,13 +76,15 @@ class ActuatorSpec:
         kp: Proportional gain [1].
         ki: Integral gain [1/s].
         kd: Derivative gain on the measured torque [s].
+        back_emf: Velocity-proportional torque loss k_emf [N·m·s/rad].
         effort: Torque limit [N·m].
     """
 
     time_constant: float = 0.010
-    kp: float = 3.0
-    ki: float = 200.0
+    kp: float = 5.0
+    ki: float = 50.0
     kd: float = 0.0
+    back_emf: float = 0.02
     effort: float = 1.0
 
 
@@ -224,16 +227,18 @@ class TorqueLoop:
         self.tau_motor = np.zeros(self.n)
         self.integral = np.zeros(self.n)
 
-    def step(self, tau_cmd: np.ndarray, dt: float) -> np.ndarray:
-        """Advance the motor by ``dt`` [s] toward ``tau_cmd`` [N·m]; returns the motor torque."""
+    def step(self, tau_cmd: np.ndarray, dt: float, qdot: np.ndarray | float = 0.0) -> np.ndarray:
+        """Advance the motor by ``dt`` [s] toward ``tau_cmd`` [N·m] at joint velocity
+        ``qdot`` [rad/s]; returns the motor torque [N·m]."""
         s = self.spec
         err = tau_cmd - self.tau_motor
         self.integral += err * dt
         u = tau_cmd + s.kp * err + s.ki * self.integral
-        dtau = (u - self.tau_motor) / s.time_constant
+        loss = s.back_emf * qdot
+        dtau = (u - self.tau_motor - loss) / s.time_constant
         if s.kd:
             u = u - s.kd * dtau
-            dtau = (u - self.tau_motor) / s.time_constant
+            dtau = (u - self.tau_motor - loss) / s.time_constant
         self.tau_motor = np.clip(self.tau_motor + dt * dtau, -s.effort, s.effort)
         # anti-windup: stop integrating while saturated
         sat = np.abs(self.tau_motor) >= s.effort
@@ -298,7 +303,7 @@ class Plant:
         for _ in range(self.substeps):
             active = dist.start <= d.time < dist.start + dist.duration
             d.xfrc_applied[self.object_body, :3] = dist.force if active else 0.0
-            applied = self.loop.step(tau, dt)
+            applied = self.loop.step(tau, dt, d.qvel[self.dof_adr])
             d.ctrl[self.act_ids] = applied
             mujoco.mj_step(m, d)
         self.tick += 1

@@ -1,0 +1,589 @@
+"""Manipulation controller maths (paper Sec. 5): impedance law, friction pyramids, grasp
+map, contact-force QP and joint torques.
+
+Pure numpy, no solver calls: :func:`build_force_qp` returns a :class:`ForceQP` wrapping a
+:class:`~stack.solvers.problems.BoxQP` that a persistent backend solves every tick (2 ms).
+
+Conventions (world frame, SI, ``N_CONTACTS = 4`` fingertip contacts):
+
+- ``p``: contact points, shape (4, 3) [m]; ``p_o``: object reference point (3,) [m].
+- ``n``: unit surface normals, shape (4, 3), pointing OUT of the object (towards the
+  fingertip).
+- ``f_k``: force fingertip ``k`` applies ON the object (3,) [N]; pressing means
+  ``f_k · n_k < 0``. Stacked ``f = [f_1; …; f_4]`` (12,).
+- Object wrench ``W = [force (3) [N]; torque about p_o (3) [N·m]]``.
+- Pose error ``e = x_o − x_des = [p_o − p_des (3) [m]; rotvec(R_o R_desᵀ) (3) [rad]]``,
+  twist error ``ė = [v_o − v_des (3) [m/s]; ω_o − ω_des (3) [rad/s]]`` (world frame).
+
+Every public function validates its inputs and raises :class:`ValueError` naming the
+offending argument (wrong shape, non-finite entries, out-of-range scalars).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .solvers.problems import BoxQP
+
+#: Number of fingertip contacts of the hand.
+N_CONTACTS = 4
+#: Edges per friction pyramid (paper eq. 12d, "similar to Liu (2009)").
+N_EDGES = 4
+#: Standard gravity vector used by default [m/s²].
+GRAVITY = (0.0, 0.0, -9.81)
+#: Paper Sec. 6.2 QP weights (α1, α2, α3) of eq. (12a).
+PAPER_ALPHA = (0.01, 0.01, 1000.0)
+
+#: Above this |n_z| the tangent basis is seeded with the world x axis instead of z.
+_AXIS_SWITCH = 0.9
+#: Normals shorter than this are rejected (cannot be normalised) [1].
+_MIN_NORMAL_NORM = 1e-9
+#: Below this cosine the rotation log uses the symmetric-part (near-π) branch.
+_LOG_NEAR_PI_COS = -0.5
+
+
+# ----------------------------------------------------------------------------------------
+# validation helpers
+# ----------------------------------------------------------------------------------------
+def _array(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
+    """``value`` as a float array of exactly ``shape`` with finite entries, else ValueError."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a numeric array of shape {shape}: {exc}") from None
+    if arr.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} has non-finite entries")
+    return arr
+
+
+def _points(name: str, value, k: int | None = None) -> np.ndarray:
+    """A (k, 3) finite array (any k ≥ 1 when ``k`` is None)."""
+    shape = np.shape(value)
+    if len(shape) != 2 or shape[1] != 3 or shape[0] < 1 or (k is not None and shape[0] != k):
+        want = f"({k}, 3)" if k is not None else "(k, 3)"
+        raise ValueError(f"{name} must have shape {want}, got {shape}")
+    return _array(name, value, shape)
+
+
+def _scalar(name: str, value, *, positive: bool = False) -> float:
+    """A finite scalar ≥ 0 (> 0 when ``positive``), else ValueError."""
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a real scalar, got {value!r}") from None
+    if not np.isfinite(x):
+        raise ValueError(f"{name} must be finite, got {x}")
+    if x < 0.0 or (positive and x == 0.0):
+        raise ValueError(f"{name} must be {'> 0' if positive else '>= 0'}, got {x}")
+    return x
+
+
+def _mask(name: str, value, k: int) -> np.ndarray:
+    """A boolean (k,) array; numeric input must be exactly 0/1."""
+    arr = np.asarray(value)
+    if arr.shape != (k,):
+        raise ValueError(f"{name} must have shape ({k},), got {arr.shape}")
+    if arr.dtype == bool:
+        return arr
+    if not np.isin(arr, (0, 1)).all():
+        raise ValueError(f"{name} must be boolean (or 0/1), got {arr.tolist()}")
+    return arr.astype(bool)
+
+
+def _unit_normals(name: str, n: np.ndarray) -> np.ndarray:
+    """Normalise rows of a (k, 3) array (defensive: inputs are meant to be unit already)."""
+    norm = np.linalg.norm(n, axis=1, keepdims=True)
+    if (norm < _MIN_NORMAL_NORM).any():
+        raise ValueError(f"{name} has (near-)zero rows; normals must be unit vectors")
+    return n / norm
+
+
+def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (k, 3) arrays (np.cross is ~10× slower on tiny inputs)."""
+    out = np.empty_like(b)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
+
+
+def _skew_batch(r: np.ndarray) -> np.ndarray:
+    """Cross-product matrices of the rows of ``r`` (k, 3) → (k, 3, 3): ``S_k v = r_k × v``."""
+    S = np.zeros((r.shape[0], 3, 3))
+    S[:, 0, 1], S[:, 0, 2] = -r[:, 2], r[:, 1]
+    S[:, 1, 0], S[:, 1, 2] = r[:, 2], -r[:, 0]
+    S[:, 2, 0], S[:, 2, 1] = -r[:, 1], r[:, 0]
+    return S
+
+
+# ----------------------------------------------------------------------------------------
+# friction pyramids (eq. 12d-e)
+# ----------------------------------------------------------------------------------------
+def _tangents(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Vectorised :func:`tangent_basis` on unit rows ``n`` (k, 3)."""
+    seed = np.zeros_like(n)
+    use_x = np.abs(n[:, 2]) > _AXIS_SWITCH
+    seed[~use_x, 2] = 1.0
+    seed[use_x, 0] = 1.0
+    t1 = _cross_rows(seed, n)
+    t1 /= np.sqrt(np.einsum("ij,ij->i", t1, t1))[:, None]  # norm ≥ sqrt(1 − 0.9²) ≈ 0.436
+    t2 = _cross_rows(n, t1)
+    return t1, t2
+
+
+def tangent_basis(n) -> tuple[np.ndarray, np.ndarray]:
+    """Orthonormal contact tangents ``(t1, t2)`` of a normal ``n`` (3,) or rows of (k, 3).
+
+    Choice (deterministic, no randomness, no state):
+
+    - ``t1 = normalize(z × n)`` when ``|n_z| ≤ 0.9``, else ``t1 = normalize(x × n)``
+      (z, x: world axes). The seed axis is never within ~25.8° of ``n``, so the cross
+      product has norm ≥ 0.436 and no singularity exists anywhere on the sphere.
+    - ``t2 = n × t1``, so ``(t1, t2, n)`` is a right-handed orthonormal frame.
+
+    The basis is continuous in ``n`` everywhere except across the switching cones
+    ``|n_z| = 0.9``; fingertip normals here are mostly horizontal (|n_z| ≪ 0.9), where
+    ``t1`` is horizontal and ``t2`` is the upward-tilted tangent (exactly ``+z`` for a
+    horizontal normal), i.e. the pyramid edges resist gravity at the full cone slope μ.
+
+    Args:
+        n: Normal(s), shape (3,) or (k, 3); normalised defensively (must be non-zero).
+
+    Returns:
+        ``(t1, t2)`` with the shape of ``n``.
+    """
+    arr = np.asarray(n, dtype=float)
+    single = arr.shape == (3,)
+    nn = _points("n", arr.reshape(1, 3) if single else arr)
+    nn = _unit_normals("n", nn)
+    t1, t2 = _tangents(nn)
+    return (t1[0], t2[0]) if single else (t1, t2)
+
+
+def _pyramids(n: np.ndarray, mu: float) -> np.ndarray:
+    """Edges of the pyramids of unit rows ``n`` (k, 3) → (k, 3, 4), unit columns."""
+    t1, t2 = _tangents(n)
+    tang = np.stack((t1, -t1, t2, -t2), axis=2)  # (k, 3, 4)
+    return (-n[:, :, None] + mu * tang) / np.sqrt(1.0 + mu * mu)
+
+
+def friction_pyramid(n, mu: float, n_edges: int = N_EDGES) -> np.ndarray:
+    """Conservative (inscribed) 4-sided friction pyramid of one contact (paper eq. 12d-e).
+
+    Edge ``j`` is ``e_j = (−n + μ t_j) / sqrt(1 + μ²)`` for ``t_j ∈ {t1, −t1, t2, −t2}``
+    (:func:`tangent_basis`). Each edge lies ON the Coulomb cone ``‖f_t‖ ≤ μ |f_n|`` and
+    presses (``e_j · n < 0``); the convex cone they span, ``f = Σ λ_j e_j`` with
+    ``λ ≥ 0``, is the inscribed square pyramid, hence inside the cone (Liu 2009 style).
+
+    Normalisation: edges have UNIT length (the unnormalised ``−n + μ t_j`` would have
+    length ``sqrt(1 + μ²)``), so each ``λ_j`` is the force magnitude along edge j [N] and
+    the QP columns are equally scaled.
+
+    Args:
+        n: Outward unit surface normal (3,) (normalised defensively).
+        mu: Friction coefficient μ > 0 [1].
+        n_edges: Must be 4 (the only pyramid implemented).
+
+    Returns:
+        Edge matrix ``B_k`` (3, 4): columns are the edges [1].
+    """
+    if n_edges != N_EDGES:
+        raise ValueError(f"n_edges must be {N_EDGES}, got {n_edges!r}")
+    mu = _scalar("mu", mu, positive=True)
+    nn = _unit_normals("n", _array("n", n, (3,)).reshape(1, 3))
+    return _pyramids(nn, mu)[0]
+
+
+def pyramid_matrix(normals, mu: float) -> np.ndarray:
+    """Block-diagonal pyramid matrix ``B = diag(B_1, …, B_k)`` (paper eq. 12d).
+
+    Args:
+        normals: Outward unit normals, shape (k, 3) (k = 4 for the hand).
+        mu: Friction coefficient μ > 0 [1].
+
+    Returns:
+        ``B`` of shape (3k, 4k) [1]: ``f = B λ`` with ``λ ≥ 0`` [N] lies in the pyramids.
+    """
+    mu = _scalar("mu", mu, positive=True)
+    nn = _unit_normals("normals", _points("normals", normals))
+    return _block_diag(_pyramids(nn, mu))
+
+
+def _block_diag(E: np.ndarray) -> np.ndarray:
+    """(k, 3, 4) blocks → (3k, 4k) block-diagonal matrix (no Python loop)."""
+    k = E.shape[0]
+    B4 = np.zeros((k, 3, k, N_EDGES))
+    idx = np.arange(k)
+    B4[idx, :, idx, :] = E
+    return B4.reshape(3 * k, N_EDGES * k)
+
+
+# ----------------------------------------------------------------------------------------
+# grasp map
+# ----------------------------------------------------------------------------------------
+def _grasp_map(p: np.ndarray, p_o: np.ndarray, active: np.ndarray) -> np.ndarray:
+    k = p.shape[0]
+    G = np.zeros((6, 3 * k))
+    G[:3].reshape(3, k, 3)[:] = np.eye(3)[:, None, :]
+    G[3:] = _skew_batch(p - p_o).transpose(1, 0, 2).reshape(3, 3 * k)
+    G[:, ~np.repeat(active, 3)] = 0.0
+    return G
+
+
+def grasp_map(p, p_o, active) -> np.ndarray:
+    """Grasp map ``G`` (Murray et al. 1994; paper eq. 12c): ``W = G f``.
+
+    ``G_k = [I3; skew(p_k − p_o)]`` maps the force ``f_k`` [N] applied at ``p_k`` to the
+    object wrench ``[f_k; (p_k − p_o) × f_k]`` [N; N·m] about the reference point ``p_o``.
+    Columns of inactive contacts (the breaking finger ``I_b``, lost contacts) are zero
+    (paper text after eq. 12).
+
+    Args:
+        p: Contact points, shape (k, 3) [m] (k = 4 for the hand).
+        p_o: Object reference point, shape (3,) [m].
+        active: Boolean mask, shape (k,).
+
+    Returns:
+        ``G`` of shape (6, 3k) [1 | m].
+    """
+    p = _points("p", p)
+    p_o = _array("p_o", p_o, (3,))
+    active = _mask("active", active, p.shape[0])
+    return _grasp_map(p, p_o, active)
+
+
+# ----------------------------------------------------------------------------------------
+# orientation error
+# ----------------------------------------------------------------------------------------
+def rotation_error(R, R_des) -> np.ndarray:
+    """Orientation error: rotation vector [rad] of ``R R_desᵀ`` (world frame), i.e. the
+    ``δ`` with ``R = exp(skew(δ)) R_des``; ``|δ| ∈ [0, π]``.
+
+    Hand-written SO(3) log (scipy is only the test oracle), with ``E = R R_desᵀ``,
+    ``c = (tr E − 1)/2 = cos θ`` and ``v = vee(E − Eᵀ)/2 = sin θ · u``:
+
+    - ``c ≥ −0.5`` (θ ≤ 120°): ``θ = atan2(‖v‖, c)`` and ``δ = (θ / ‖v‖) v``; the factor
+      ``θ/‖v‖ = θ/sin θ`` is evaluated directly (no cancellation, relative accuracy ~1e-16
+      even for θ ~ 1e-12) and taken as 1 when ``v = 0``.
+    - ``c < −0.5`` (near π, where ``v`` loses the axis): the axis comes from the symmetric
+      part ``(E + Eᵀ)/2 − c I = (1 − c) u uᵀ`` (column with the largest diagonal,
+      normalised), its sign from ``u · v ≥ 0``, and ``θ = atan2(‖v‖, c)``. At exactly π
+      both signs are valid and either is returned.
+
+    ``R`` and ``R_des`` are assumed to be rotation matrices (not re-orthonormalised).
+
+    Args:
+        R: Actual orientation ``R_o``, shape (3, 3).
+        R_des: Desired orientation, shape (3, 3).
+
+    Returns:
+        Rotation vector (3,) [rad].
+    """
+    R = _array("R", R, (3, 3))
+    R_des = _array("R_des", R_des, (3, 3))
+    E = R @ R_des.T
+    v = 0.5 * np.array([E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1]])
+    c = min(1.0, max(-1.0, 0.5 * (E[0, 0] + E[1, 1] + E[2, 2] - 1.0)))
+    s = float(np.sqrt(v @ v))
+    theta = float(np.arctan2(s, c))
+    if c >= _LOG_NEAR_PI_COS:
+        return v * (theta / s) if s > 0.0 else np.zeros(3)
+    uu = (0.5 * (E + E.T) - c * np.eye(3)) / (1.0 - c)
+    i = int(np.argmax(np.diag(uu)))
+    u = uu[:, i] / np.sqrt(uu[i, i])
+    u /= np.linalg.norm(u)
+    if u @ v < 0.0:
+        u = -u
+    return theta * u
+
+
+# ----------------------------------------------------------------------------------------
+# impedance control (eq. 11)
+# ----------------------------------------------------------------------------------------
+def _gain(name: str, value) -> np.ndarray:
+    arr = _array(name, value, (6,))
+    if (arr < 0.0).any():
+        raise ValueError(f"{name} must be >= 0, got {arr.tolist()}")
+    return arr.copy()
+
+
+@dataclass(frozen=True)
+class ImpedanceGains:
+    """Diagonal gains of the modified impedance law (paper eq. 11).
+
+    Rows are ``[x, y, z, rx, ry, rz]`` (translation, then rotation), matching ``e``.
+
+    Attributes:
+        K: Stiffness ``K^d`` (6,) [N/m ×3 | N·m/rad ×3].
+        B: Damping ``B^d`` (6,) [N·s/m ×3 | N·m·s/rad ×3].
+        I: Integral gain ``I^d`` (6,) [N/(m·s) ×3 | N·m/(rad·s) ×3].
+    """
+
+    K: np.ndarray
+    B: np.ndarray
+    I: np.ndarray  # noqa: E741 (paper symbol)
+
+    def __post_init__(self) -> None:
+        for name in ("K", "B", "I"):
+            object.__setattr__(self, name, _gain(name, getattr(self, name)))
+
+    @classmethod
+    def paper(cls) -> "ImpedanceGains":
+        """Alias of :func:`paper_gains`."""
+        return paper_gains()
+
+
+def paper_gains() -> ImpedanceGains:
+    """Sec. 6.2 gains.
+
+    - ``K^d = 50 · diag(1, 1, 1, 0.2, 0.2, 0.05)``. The paper prints only FIVE entries,
+      "50×diag([1,1,1,0.2,0.05])"; we read the missing one as 0.2 for the second
+      rotational axis (ry), by symmetry with ``B^d`` and ``I^d`` whose rx and ry entries
+      are equal and whose rz entry is the smallest.
+    - ``B^d = 5 · diag(1, 1, 1, 0.02, 0.02, 0.005)``.
+    - ``I^d = 50 · diag(1, 1, 1, 0.02, 0.02, 0.005)``.
+    """
+    return ImpedanceGains(
+        K=50.0 * np.array([1.0, 1.0, 1.0, 0.2, 0.2, 0.05]),
+        B=5.0 * np.array([1.0, 1.0, 1.0, 0.02, 0.02, 0.005]),
+        I=50.0 * np.array([1.0, 1.0, 1.0, 0.02, 0.02, 0.005]),
+    )
+
+
+class ImpedanceController:
+    """Modified impedance law with an integral term (paper eq. 11).
+
+    ``F_imp = B^d ė + K^d e + I^d ∫₀ᵗ e dt``. The ``M^d ẍ_o`` term of eq. (11) is absent:
+    with ``M^d = M_o`` it cancels against ``M_o ẍ_o`` in eq. (12b) (paper text after
+    eq. 12, Li et al. 2014), so no acceleration is measured. ``F_imp`` has the sign of
+    the error (a "spring" force); the fingers apply ``−F_imp`` (see
+    :meth:`desired_wrench`).
+
+    State: the integral ``∫e dt`` (6,) [m·s | rad·s], updated by rectangle rule
+    ``∫ ← ∫ + e·dt`` BEFORE the wrench is evaluated (so ``F_imp`` uses the current sample).
+
+    Anti-windup: ``integral_limit`` (6,) [m·s | rad·s] clamps each entry of the integral
+    to ``[−limit, +limit]`` after every update. Default ``None`` means no clamp (+inf),
+    i.e. exactly eq. (11).
+    """
+
+    def __init__(self, gains: ImpedanceGains | None = None, integral_limit=None) -> None:
+        self.gains = gains if gains is not None else paper_gains()
+        if not isinstance(self.gains, ImpedanceGains):
+            raise ValueError(f"gains must be an ImpedanceGains, got {type(gains).__name__}")
+        if integral_limit is None:
+            self.integral_limit = np.full(6, np.inf)
+        else:
+            lim = np.asarray(integral_limit, dtype=float)
+            if lim.shape != (6,) or np.isnan(lim).any() or (lim < 0.0).any():
+                raise ValueError("integral_limit must have shape (6,) with entries >= 0 (inf allowed)")
+            self.integral_limit = lim.copy()
+        self._integral = np.zeros(6)
+
+    @property
+    def integral(self) -> np.ndarray:
+        """Copy of the integral ``∫e dt`` (6,) [m·s | rad·s]."""
+        return self._integral.copy()
+
+    def reset(self) -> None:
+        """Zero the integral (e.g. at a new grasp)."""
+        self._integral[:] = 0.0
+
+    def wrench(self, e, e_dot, dt: float) -> np.ndarray:
+        """Advance the integral by ``e·dt`` and return ``F_imp`` (6,) [N | N·m] (eq. 11).
+
+        Args:
+            e: Pose error ``x_o − x_des`` (6,) [m | rad].
+            e_dot: Twist error (6,) [m/s | rad/s].
+            dt: Time step ≥ 0 [s] (0 leaves the integral unchanged).
+        """
+        e = _array("e", e, (6,))
+        e_dot = _array("e_dot", e_dot, (6,))
+        dt = _scalar("dt", dt)
+        self._integral += e * dt
+        np.clip(self._integral, -self.integral_limit, self.integral_limit, out=self._integral)
+        g = self.gains
+        return g.B * e_dot + g.K * e + g.I * self._integral
+
+    def desired_wrench(
+        self, e, e_dot, dt: float, mass_estimate: float, accel_des, gravity=GRAVITY
+    ) -> np.ndarray:
+        """Wrench the fingers must apply on the object, ``W_des`` (6,) [N | N·m] (eq. 12b).
+
+        Sign logic. The object obeys ``m ẍ_o = Σ f_k + m g`` (``g`` the gravity vector,
+        default (0, 0, −9.81) m/s²). The target closed loop (eq. 11 with ``M^d = M_o``) is
+        ``M_o (ẍ_o − ẍ_des) = −(B ė + K e + I ∫e) = −F_imp``. Eliminating ``ẍ_o``:
+
+            W_des = [m̂ (a_des − g); 0] − F_imp
+
+        - ``−m̂ g`` is gravity compensation: at rest with zero error ``W_des = [0, 0, m̂·9.81,
+          0, 0, 0]`` (fingers push up).
+        - ``−F_imp`` restores: an object too high (``e_z > 0``) gets less upward force.
+        - If the true mass exceeds ``m̂`` the object sags (``e_z < 0``), ``∫e_z`` goes
+          negative and ``−I ∫e`` adds the missing upward force (the reason for the
+          integral term, Sec. 5).
+        - The rotational feedforward is zero: the object's inertia is not estimated (and
+          cancels, paper after eq. 12); no gyroscopic term.
+
+        With ``accel_des = 0`` this is the paper literally: ``F_des = g(x_o) − (B ė + K e
+        + I ∫e)``; ``m̂ a_des`` is our translational feedforward.
+
+        Calls :meth:`wrench`, so the integral advances by ``e·dt``.
+
+        Args:
+            e, e_dot, dt: As in :meth:`wrench`.
+            mass_estimate: Object mass estimate ``m̂`` ≥ 0 [kg].
+            accel_des: Desired linear acceleration of the object (3,) [m/s²].
+            gravity: Gravity vector (3,) [m/s²].
+        """
+        m = _scalar("mass_estimate", mass_estimate)
+        a = _array("accel_des", accel_des, (3,))
+        grav = _array("gravity", gravity, (3,))
+        W = -self.wrench(e, e_dot, dt)
+        W[:3] += m * (a - grav)
+        return W
+
+
+# ----------------------------------------------------------------------------------------
+# contact-force QP (eq. 12)
+# ----------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ForceQP:
+    """The contact-force QP of eq. (12) in the pyramid coefficients λ (16,) [N].
+
+    Attributes:
+        qp: ``min ‖Aλ − b‖²  s.t.  0 ≤ λ ≤ ub`` (ub = 0 for inactive contacts, else +inf).
+        B: Pyramid matrix (12, 16) [1] (eq. 12d), with the blocks of inactive contacts
+            zeroed.
+        f0: Constant force offset (12,) [N]: ``−f_min n_k`` for active contacts, else 0.
+        G: Grasp map (6, 12) (inactive columns zeroed).
+        W_des: Desired wrench (6,) [N | N·m].
+    """
+
+    qp: BoxQP
+    B: np.ndarray
+    f0: np.ndarray
+    G: np.ndarray
+    W_des: np.ndarray
+
+    def forces(self, lam) -> np.ndarray:
+        """Contact forces ``f = B λ + f0`` (12,) [N] (eq. 12d plus the f_min offset)."""
+        return self.B @ np.asarray(lam, dtype=float) + self.f0
+
+    def wrench(self, lam) -> np.ndarray:
+        """Object wrench ``G f`` (6,) [N | N·m] produced by ``λ``."""
+        return self.G @ self.forces(lam)
+
+
+def build_force_qp(
+    p,
+    n,
+    p_o,
+    active,
+    W_des,
+    f_prev,
+    mu: float,
+    alpha=PAPER_ALPHA,
+    f_min: float = 0.0,
+) -> ForceQP:
+    """Build the contact-force QP of paper eq. (12) as a :class:`BoxQP` in λ.
+
+    ``min_λ α1‖f‖² + α2‖f − f_prev‖² + α3‖Δ‖²`` (12a), ``Δ = W_des − G f`` (12c),
+    ``f = B λ + f0`` (12d), ``λ ≥ 0`` (12e); eq. (12b) is folded into ``W_des`` (see
+    :meth:`ImpedanceController.desired_wrench`).
+
+    Our addition ``f0``: each ACTIVE contact presses with at least ``f_min`` along
+    ``−n_k`` (``f0_k = −f_min n_k``), so a grasp never rests on zero normal force. As
+    the pyramid part ``B_k λ_k`` presses too, ``−f_k · n_k ≥ f_min`` exactly, and since
+    ``f0_k`` is purely normal ``f_k`` stays inside the friction cone. ``f_min = 0`` is
+    the paper exactly.
+
+    Inactive contacts (breaking finger, lost contacts): ``ub = 0`` for their 4 λ's,
+    ``f0_k = 0``, zero grasp-map columns, and their pyramid blocks in ``B`` are zeroed
+    too, so ``forces(λ)`` is exactly 0 for them whatever a solver returns within its
+    bound tolerance (the cost does not depend on those λ's).
+
+    Least-squares form (rows 12 + 12 + 6 = 30, columns 16):
+    ``A = [√α1 B; √α2 B; √α3 G B]``, ``b = [−√α1 f0; √α2 (f_prev − f0); √α3 (W_des − G f0)]``.
+
+    Args:
+        p: Contact points (4, 3) [m].
+        n: Outward unit normals (4, 3) (normalised defensively).
+        p_o: Object reference point (3,) [m].
+        active: Boolean mask (4,).
+        W_des: Desired wrench (6,) [N | N·m].
+        f_prev: Previous contact forces (12,) or (4, 3) [N].
+        mu: Friction coefficient μ > 0 [1].
+        alpha: Weights (α1, α2, α3) ≥ 0, not all zero (the α3 term mixes N² and (N·m)²,
+            as in the paper). Paper Sec. 6.2: (0.01, 0.01, 1000).
+        f_min: Minimum normal force of active contacts ≥ 0 [N].
+
+    Returns:
+        The :class:`ForceQP`.
+    """
+    p = _points("p", p, N_CONTACTS)
+    nn = _unit_normals("n", _points("n", n, N_CONTACTS))
+    p_o = _array("p_o", p_o, (3,))
+    active = _mask("active", active, N_CONTACTS)
+    W_des = _array("W_des", W_des, (6,))
+    fp = np.asarray(f_prev, dtype=float)
+    if fp.shape == (N_CONTACTS, 3):
+        fp = fp.reshape(3 * N_CONTACTS)
+    f_prev = _array("f_prev", fp, (3 * N_CONTACTS,))
+    mu = _scalar("mu", mu, positive=True)
+    f_min = _scalar("f_min", f_min)
+    a = np.asarray(alpha, dtype=float)
+    if a.shape != (3,) or not np.isfinite(a).all() or (a < 0.0).any() or not (a > 0.0).any():
+        raise ValueError(f"alpha must be 3 finite weights >= 0, not all zero, got {alpha!r}")
+    s1, s2, s3 = np.sqrt(a)
+
+    E = _pyramids(nn, mu)  # (4, 3, 4)
+    E[~active] = 0.0
+    B = _block_diag(E)
+    G = _grasp_map(p, p_o, active)
+    f0 = (-f_min * nn * active[:, None]).reshape(3 * N_CONTACTS)
+    GB = G @ B
+
+    m12, m6 = 3 * N_CONTACTS, 6
+    A = np.empty((2 * m12 + m6, N_EDGES * N_CONTACTS))
+    A[:m12] = s1 * B
+    A[m12 : 2 * m12] = s2 * B
+    A[2 * m12 :] = s3 * GB
+    b = np.empty(2 * m12 + m6)
+    b[:m12] = -s1 * f0
+    b[m12 : 2 * m12] = s2 * (f_prev - f0)
+    b[2 * m12 :] = s3 * (W_des - G @ f0)
+
+    nl = N_EDGES * N_CONTACTS
+    ub = np.where(np.repeat(active, N_EDGES), np.inf, 0.0)
+    qp = BoxQP(A=A, b=b, lb=np.zeros(nl), ub=ub)
+    return ForceQP(qp=qp, B=B, f0=f0, G=G, W_des=W_des)
+
+
+# ----------------------------------------------------------------------------------------
+# joint torques
+# ----------------------------------------------------------------------------------------
+def joint_torques(J_blocks, f, gravity_torque) -> np.ndarray:
+    """Joint torques ``τ = J_hᵀ f* + N(q)`` (paper text after eq. 12).
+
+    ``J_h = blockdiag(J_1, …, J_4)``; ``J_k`` (3, 3) [m/rad] is the world-frame
+    translational Jacobian of fingertip k's contact point (``v_k = J_k q̇_k``). Sign:
+    ``τ = Jᵀ f`` holds with ``f`` the force the fingertip applies ON the environment
+    (here: on the object), which is exactly our ``f`` convention.
+
+    Args:
+        J_blocks: Fingertip Jacobians, shape (4, 3, 3) [m/rad].
+        f: Optimal contact forces ``f*`` (12,) [N].
+        gravity_torque: ``N(q)`` (12,) [N·m], the torque holding the hand against gravity.
+
+    Returns:
+        ``τ`` (12,) [N·m] in hand order.
+    """
+    J = _array("J_blocks", J_blocks, (N_CONTACTS, 3, 3))
+    f = _array("f", f, (3 * N_CONTACTS,))
+    N = _array("gravity_torque", gravity_torque, (3 * N_CONTACTS,))
+    return np.einsum("kji,kj->ki", J, f.reshape(N_CONTACTS, 3)).reshape(3 * N_CONTACTS) + N
