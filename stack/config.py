@@ -217,12 +217,11 @@ class ControllerConfig:
 
     def __post_init__(self) -> None:
         _positive(self, "control_dt", "tip_radius")
-        from .solvers import available_solvers  # local: avoid import cycle
+        from .solvers import LP_BACKENDS, QP_BACKENDS  # local: avoid import cycle
 
-        if self.solver not in available_solvers():
-            raise ConfigError(
-                f"ControllerConfig.solver: unknown solver {self.solver!r}; valid: {sorted(available_solvers())}"
-            )
+        valid = sorted(set(LP_BACKENDS) & set(QP_BACKENDS))
+        if self.solver not in valid:
+            raise ConfigError(f"ControllerConfig.solver: unknown solver {self.solver!r}; valid: {valid}")
 
 
 def _build(cls, data: dict, path: str):

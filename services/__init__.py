@@ -1,0 +1,1 @@
+"""fingergait.services: the processes (command line, and later the zenoh transport)."""

@@ -1,0 +1,218 @@
+"""Velocity-level finger-gait planner (paper Sec. 4.2): the gait LP (8) and controller (9).
+
+Fan et al., "Real-Time Finger Gaits Planning for Dexterous Manipulation", IFAC 2017.
+
+Per control tick (2 ms) for the breaking finger ``I_b``:
+
+1. :func:`stack.quality.quality_rate_coefficients` gives ``c`` with ``Q̇ = cᵀ q̇`` (eq. 7);
+2. :func:`build_gait_lp` builds LP (8) — ``max cᵀq̇`` s.t. velocity bounds (8b), tangency
+   ``n_Ibᵀ J q̇ = 0`` (8c) and the rate limit ``‖q̇ − q̇_des,prev‖_∞ ≤ σ`` (8d) — as a
+   :class:`~stack.solvers.problems.LinearProgram` in minimisation form;
+3. a solver backend returns ``q̇_des``; :func:`velocity_force_torque` turns it into the
+   finger torque of eq. (9);
+4. :func:`should_terminate` ends the gait when ``Q̇ = cᵀ q̇_des < δ`` (end of Sec. 4.2).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from stack.solvers.problems import LinearProgram
+
+__all__ = [
+    "GaitLP",
+    "REPAIR_NONE",
+    "REPAIR_RECENTRED",
+    "REPAIR_VELOCITY_BOX",
+    "build_gait_lp",
+    "velocity_force_torque",
+    "should_terminate",
+]
+
+#: :attr:`GaitLP.repair_stage` values.
+REPAIR_NONE = 0
+REPAIR_RECENTRED = 1
+REPAIR_VELOCITY_BOX = 2
+
+_N = 3  # joints of the breaking finger
+
+
+def _array(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} must be finite, got {arr}")
+    return arr
+
+
+def _bound(name: str, value) -> np.ndarray:
+    """A per-joint bound given as a scalar or shape (3,)."""
+    arr = np.asarray(value, dtype=float)
+    if arr.shape not in ((), (_N,)):
+        raise ValueError(f"{name} must be a scalar or shape ({_N},), got {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} must be finite, got {arr}")
+    return np.broadcast_to(arr, (_N,)).astype(float)
+
+
+def _scalar(name: str, value) -> float:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != ():
+        raise ValueError(f"{name} must be a scalar, got shape {arr.shape}")
+    v = float(arr)
+    if not np.isfinite(v):
+        raise ValueError(f"{name} must be finite, got {v}")
+    return v
+
+
+@dataclass(frozen=True)
+class GaitLP:
+    """The gait LP (8) as built for one tick.
+
+    Attributes:
+        lp: ``min −cᵀq̇ s.t. lb ≤ q̇ ≤ ub, aᵀq̇ = 0`` with ``a = J_Ibᵀ n_Ib`` [rad/s bounds].
+        repaired: ``True`` when the box of (8b) ∩ (8d) did not meet the plane (8c) and was
+            replaced (see :func:`build_gait_lp`); (8d) is then not honoured this tick.
+        repair_stage: :data:`REPAIR_NONE`, :data:`REPAIR_RECENTRED` (σ-box re-centred on the
+            projection of ``q̇_prev``) or :data:`REPAIR_VELOCITY_BOX` (velocity bounds only).
+    """
+
+    lp: LinearProgram
+    repaired: bool
+    repair_stage: int = REPAIR_NONE
+
+
+def build_gait_lp(c, a, qdot_prev, qdot_min, qdot_max, sigma) -> GaitLP:
+    """Build the gait LP (8) in minimisation form.
+
+    ``max cᵀq̇`` (8a) becomes ``min (−c)ᵀq̇``; the box is the intersection of (8b) and (8d)::
+
+        lb = max(q̇_min, q̇_prev − σ),   ub = min(q̇_max, q̇_prev + σ)
+
+    and the single equality row is (8c), ``aᵀq̇ = 0`` with ``a = J_Ibᵀ n_Ib``. ``a = 0``
+    (e.g. a singular Jacobian along the normal) gives the trivially satisfied row
+    ``0ᵀq̇ = 0``.
+
+    **Repair (our deviation from the paper).** When the surface normal turns, the plane
+    (8c) can move away from the σ-box around ``q̇_prev`` (σ = 0.002 rad/s in Sec. 6.2 is
+    tiny), and if ``q̇_prev`` is more than σ outside the velocity bounds the box is even
+    empty; LP (8) is then infeasible and the paper says nothing about it. We repair
+    deterministically, in this order, and flag it (``repaired=True``):
+
+    1. :data:`REPAIR_RECENTRED`: re-centre the σ-box on ``x0``, the orthogonal projection of
+       ``q̇_prev`` onto ``{aᵀx = 0}`` clipped to ``[q̇_min, q̇_max]``:
+       ``[max(q̇_min, x0 − σ), min(q̇_max, x0 + σ)]`` (feasible whenever the clipping left
+       ``x0`` on the plane). This keeps the motion as close to the previous command as
+       the tangency allows, but the step from ``q̇_prev`` violates (8d) once.
+    2. :data:`REPAIR_VELOCITY_BOX`: if still infeasible, the velocity bounds (8b) alone;
+       they contain ``q̇ = 0``, which lies on the plane, so the LP is always feasible.
+
+    Args:
+        c: Quality-rate coefficients, shape (3,) (``Q̇ = cᵀq̇``, eq. 7).
+        a: Tangency row ``J_Ibᵀ n_Ib``, shape (3,) [m/rad].
+        qdot_prev: Previous desired joint velocity ``q̇_des,prev``, shape (3,) [rad/s].
+        qdot_min, qdot_max: Joint-velocity bounds (8b), scalar or shape (3,) [rad/s]; must
+            satisfy ``q̇_min ≤ 0 ≤ q̇_max``.
+        sigma: Rate limit σ of (8d), scalar ``≥ 0`` [rad/s] (joint acceleration ≤ σ/T_s).
+
+    Raises:
+        ValueError: wrong shapes, non-finite input, ``σ < 0`` or bounds not bracketing 0.
+    """
+    c = _array("c", c, (_N,))
+    a = _array("a", a, (_N,))
+    qdot_prev = _array("qdot_prev", qdot_prev, (_N,))
+    vmin = _bound("qdot_min", qdot_min)
+    vmax = _bound("qdot_max", qdot_max)
+    sigma = _scalar("sigma", sigma)
+    if sigma < 0.0:
+        raise ValueError(f"sigma must be >= 0, got {sigma}")
+    if not ((vmin <= 0.0).all() and (vmax >= 0.0).all()):
+        raise ValueError(
+            f"velocity bounds must satisfy qdot_min <= 0 <= qdot_max, got {vmin}, {vmax}"
+        )
+    cost = -c
+
+    lb = np.maximum(vmin, qdot_prev - sigma)
+    ub = np.minimum(vmax, qdot_prev + sigma)
+    if (lb <= ub).all() and _meets_plane(a, lb, ub):
+        return GaitLP(LinearProgram(cost, a, 0.0, lb, ub), repaired=False)
+
+    # Stage 1: σ-box around the projection of q̇_prev onto the tangent plane.
+    x0 = qdot_prev
+    aa = float(a @ a)
+    if aa > 0.0:
+        scale = float(np.max(np.abs(a)))  # normalise: a·a may underflow for tiny a
+        an = a / scale
+        x0 = qdot_prev - an * (float(an @ qdot_prev) / float(an @ an))
+    x0 = np.clip(x0, vmin, vmax)
+    lb = np.maximum(vmin, x0 - sigma)
+    ub = np.minimum(vmax, x0 + sigma)
+    if _meets_plane(a, lb, ub):
+        return GaitLP(LinearProgram(cost, a, 0.0, lb, ub), repaired=True,
+                      repair_stage=REPAIR_RECENTRED)
+
+    # Stage 2: the velocity bounds alone (contain 0, which is on the plane).
+    return GaitLP(LinearProgram(cost, a, 0.0, vmin.copy(), vmax.copy()), repaired=True,
+                  repair_stage=REPAIR_VELOCITY_BOX)
+
+
+def _meets_plane(a: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> bool:
+    """Whether ``{aᵀx = 0}`` meets the box ``[lb, ub]`` (interval arithmetic, as
+    :meth:`LinearProgram.is_feasible`)."""
+    lo = np.minimum(a * lb, a * ub).sum()
+    hi = np.maximum(a * lb, a * ub).sum()
+    return bool(lo <= 0.0 <= hi)
+
+
+def velocity_force_torque(qdot_des, qdot_act, J, n, f_des, f_act, Kv, Kf) -> np.ndarray:
+    """Velocity-force controller of eq. (9) for the breaking finger, shape (3,) [N·m].
+
+    ``τ = K_v (q̇_des − q̇_act) + K_f Jᵀ (−n) (f_des − f_act)``
+
+    The paper writes ``K_f Jᵀ (f_des − f_act)`` with *scalar* normal forces; the direction
+    is implicit. ``n`` is the outward surface normal (object → fingertip) and forces are
+    those the fingertip applies on the object, so pressing into the surface is a force
+    along ``−n``. A static fingertip force ``F`` needs the joint torque ``τ = Jᵀ F``; hence a
+    deficit ``f_des > f_act`` must add ``Jᵀ(−n)·(f_des − f_act)``, which pushes the
+    fingertip towards the object and keeps/restores the contact (so the tactile normal
+    stays updated, Sec. 4.2); a surplus backs it off.
+
+    Args:
+        qdot_des: Desired joint velocity from LP (8), shape (3,) [rad/s].
+        qdot_act: Measured joint velocity, shape (3,) [rad/s].
+        J: Translational Jacobian of the contact point, shape (3, 3) [m/rad].
+        n: Unit outward surface normal at the contact, shape (3,) (normalised here).
+        f_des: Desired normal force magnitude, scalar [N].
+        f_act: Measured normal force magnitude (1-D tactile sensor), scalar [N].
+        Kv: Velocity gain, shape (3, 3) [N·m·s/rad] (paper: diag(0.1, 0.1, 0.1)).
+        Kf: Force gain, shape (3, 3), dimensionless — it maps the joint torque ``Jᵀ F``
+            [N·m] to a torque [N·m] (paper: diag(1, 1, 1)).
+    """
+    qdot_des = _array("qdot_des", qdot_des, (_N,))
+    qdot_act = _array("qdot_act", qdot_act, (_N,))
+    J = _array("J", J, (3, _N))
+    n = _array("n", n, (3,))
+    Kv = _array("Kv", Kv, (_N, _N))
+    Kf = _array("Kf", Kf, (_N, _N))
+    f_des = _scalar("f_des", f_des)
+    f_act = _scalar("f_act", f_act)
+    norm = float(np.linalg.norm(n))
+    if not norm > 0.0:
+        raise ValueError("n must be a non-zero surface normal")
+    press = -(n / norm) * (f_des - f_act)  # force on the object [N]
+    return Kv @ (qdot_des - qdot_act) + Kf @ (J.T @ press)
+
+
+def should_terminate(qdot_rate, delta) -> bool:
+    """End of gaiting: ``Q̇ < δ`` (end of Sec. 4.2; paper ``δ = 1e-5``, Sec. 6.2).
+
+    Args:
+        qdot_rate: Achieved quality rate ``Q̇ = cᵀ q̇_des`` of the last LP (8) [1/s].
+        delta: Threshold δ > 0 (a small positive number) [1/s].
+    """
+    rate = _scalar("qdot_rate", qdot_rate)
+    delta = _scalar("delta", delta)
+    return rate < delta

@@ -1,0 +1,230 @@
+"""PIQP backends (name ``"piqp"``): ``piqp.DenseSolver`` with native ``x_l ≤ x ≤ x_u``.
+
+- :class:`PiqpLP` — the gait LP (paper eq. 8): ``P = 0``, one equality row, box bounds.
+- :class:`PiqpQP` — the contact-force QP (paper eq. 12): ``P = 2AᵀA``, ``c = −2Aᵀb``,
+  box bounds (``x_u = +inf`` is accepted natively by PIQP).
+
+The solver object is set up once (``setup``) and then fed with ``update(...)`` every tick;
+it is set up again when the number of variables changes, after :meth:`reset` and after
+any solve that did not end ``"solved"``. PIQP (interior point) has no warm start: an
+``update`` saves allocations (and, with ``preconditioner_reuse_on_update``, the Ruiz
+scaling) but costs about as much as a ``setup``.
+
+Settings (see ``/work/shared/notes/measured-facts.md``, "Solvers"): PIQP's defaults are
+**not** accurate here: its relative duality-gap test is measured against a cost of ~2e4
+(α3 = 1000 in eq. 12) and leaves force errors of 1e-2 N in 44 % of ticks. Hence
+``eps_rel = eps_duality_gap_rel = 0`` and absolute tolerances ``1e-10`` (LP) and
+``eps_abs = 1e-8``, ``eps_duality_gap_abs = 1e-9`` (QP) — the constructor defaults.
+Settings are read when the solver is (re)built: after changing an attribute call
+:meth:`reset`.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import piqp
+
+from .base import LPSolver, QPSolver
+from .problems import BoxQP, LinearProgram, Solution
+
+_STATUS = {
+    piqp.Status.PIQP_SOLVED: "solved",
+    piqp.Status.PIQP_MAX_ITER_REACHED: "max_iter",
+    piqp.Status.PIQP_PRIMAL_INFEASIBLE: "infeasible",
+    piqp.Status.PIQP_DUAL_INFEASIBLE: "error",
+    piqp.Status.PIQP_NUMERICS: "error",
+    piqp.Status.PIQP_UNSOLVED: "error",
+    piqp.Status.PIQP_INVALID_SETTINGS: "error",
+}
+
+
+class _PiqpBackend:
+    """Shared life cycle of the persistent ``piqp.DenseSolver``."""
+
+    name = "piqp"
+
+    eps_abs: float
+    eps_rel: float
+    eps_duality_gap_abs: float
+    eps_duality_gap_rel: float
+    max_iter: int
+    preconditioner_reuse_on_update: bool
+
+    def _init_settings(
+        self,
+        eps_abs: float,
+        eps_rel: float,
+        eps_duality_gap_abs: float,
+        eps_duality_gap_rel: float,
+        max_iter: int,
+        preconditioner_reuse_on_update: bool,
+    ) -> None:
+        for key, value in (
+            ("eps_abs", eps_abs), ("eps_rel", eps_rel),
+            ("eps_duality_gap_abs", eps_duality_gap_abs),
+            ("eps_duality_gap_rel", eps_duality_gap_rel),
+        ):
+            if not value >= 0.0:
+                raise ValueError(f"{key} must be >= 0, got {value!r}")
+        if int(max_iter) != max_iter or max_iter < 1:
+            raise ValueError(f"max_iter must be a positive integer, got {max_iter!r}")
+        self.eps_abs = float(eps_abs)
+        self.eps_rel = float(eps_rel)
+        self.eps_duality_gap_abs = float(eps_duality_gap_abs)
+        self.eps_duality_gap_rel = float(eps_duality_gap_rel)
+        self.max_iter = int(max_iter)
+        self.preconditioner_reuse_on_update = bool(preconditioner_reuse_on_update)
+        self._solver: piqp.DenseSolver | None = None
+        self._dims: tuple[int, int] = (0, 0)
+
+    def reset(self) -> None:
+        """Drop the solver object; the next solve runs ``setup`` again."""
+        self._solver = None
+
+    def _new_solver(self) -> piqp.DenseSolver:
+        solver = piqp.DenseSolver()
+        s = solver.settings
+        s.eps_abs = self.eps_abs
+        s.eps_rel = self.eps_rel
+        s.eps_duality_gap_abs = self.eps_duality_gap_abs
+        s.eps_duality_gap_rel = self.eps_duality_gap_rel
+        s.max_iter = self.max_iter
+        s.preconditioner_reuse_on_update = self.preconditioner_reuse_on_update
+        s.verbose = False
+        return solver
+
+    def _run(self, n, n_eq, P, c, A, b, x_l, x_u):
+        """setup/update + solve; returns (status, x copy, iterations, message)."""
+        solver = self._solver
+        try:
+            if solver is None or self._dims != (n, n_eq):
+                solver = self._new_solver()
+                solver.setup(P, c, A, b, None, None, None, x_l, x_u)
+                self._solver, self._dims = solver, (n, n_eq)
+            else:
+                solver.update(P, c, A, b, None, None, None, x_l, x_u)
+            raw = solver.solve()
+        except (ValueError, RuntimeError) as exc:  # std::invalid_argument, std::runtime_error
+            self._solver = None
+            return "error", None, 0, f"{type(exc).__name__}: {exc}"
+        result = solver.result
+        status = _STATUS.get(raw, "error")
+        x = result.x.copy()  # a view into the solver's workspace: overwritten next solve
+        if status != "solved":
+            self._solver = None
+        return status, x, int(result.info.iter), "" if status == "solved" else str(raw)
+
+
+class PiqpLP(_PiqpBackend, LPSolver):
+    """Gait LP (paper eq. 8) with PIQP dense: ``min cᵀx, lb ≤ x ≤ ub, a_eqᵀx = b_eq``.
+
+    Args:
+        eps_abs: Absolute primal/dual residual tolerance.
+        eps_rel: Relative residual tolerance (0: purely absolute).
+        eps_duality_gap_abs: Absolute duality-gap tolerance (units of cᵀx).
+        eps_duality_gap_rel: Relative duality-gap tolerance (0: purely absolute).
+        max_iter: Iteration bound per solve.
+        preconditioner_reuse_on_update: Keep the Ruiz scaling of ``setup`` on ``update``.
+    """
+
+    def __init__(
+        self,
+        *,
+        eps_abs: float = 1e-10,
+        eps_rel: float = 0.0,
+        eps_duality_gap_abs: float = 1e-10,
+        eps_duality_gap_rel: float = 0.0,
+        max_iter: int = 250,
+        preconditioner_reuse_on_update: bool = False,
+    ) -> None:
+        self._init_settings(
+            eps_abs, eps_rel, eps_duality_gap_abs, eps_duality_gap_rel, max_iter,
+            preconditioner_reuse_on_update,
+        )
+        self._P: np.ndarray | None = None
+        self._b = np.zeros(1)
+
+    def solve(self, problem: LinearProgram) -> Solution:
+        t0 = time.perf_counter()
+        n = problem.n
+        P = self._P
+        if P is None or P.shape[0] != n:
+            P = self._P = np.zeros((n, n), order="F")
+        b = self._b
+        b[0] = problem.b_eq
+        status, x, iters, msg = self._run(
+            n, 1, P, problem.c, problem.a_eq.reshape(1, n), b, problem.lb, problem.ub
+        )
+        elapsed = time.perf_counter() - t0
+        if status == "max_iter" and not problem.is_feasible():
+            status, msg = "infeasible", "the equality plane does not meet the box"
+        if x is None or status == "infeasible":
+            return Solution(
+                x=None, status=status, solver=self.name, iterations=iters,
+                solve_time_s=elapsed, message=msg,
+            )
+        return Solution(
+            x=x,
+            status=status,
+            solver=self.name,
+            objective=float(problem.c @ x),
+            violation=problem.violation(x),
+            iterations=iters,
+            solve_time_s=elapsed,
+            message=msg,
+        )
+
+
+class PiqpQP(_PiqpBackend, QPSolver):
+    """Force QP (paper eq. 12) with PIQP dense: ``min ½xᵀPx + cᵀx, x_l ≤ x ≤ x_u``.
+
+    ``P = H = 2AᵀA`` (passed as ``H.T``, the Fortran-ordered view of the symmetric
+    matrix, to avoid a copy) and ``c = g = −2Aᵀb`` come from the :class:`BoxQP`.
+
+    Args:
+        eps_abs: Absolute primal/dual residual tolerance.
+        eps_rel: Relative residual tolerance (0: purely absolute).
+        eps_duality_gap_abs: Absolute duality-gap tolerance (units of the cost).
+        eps_duality_gap_rel: Relative duality-gap tolerance (0: purely absolute).
+        max_iter: Iteration bound per solve.
+        preconditioner_reuse_on_update: Keep the Ruiz scaling of ``setup`` on ``update``.
+    """
+
+    def __init__(
+        self,
+        *,
+        eps_abs: float = 1e-8,
+        eps_rel: float = 0.0,
+        eps_duality_gap_abs: float = 1e-9,
+        eps_duality_gap_rel: float = 0.0,
+        max_iter: int = 250,
+        preconditioner_reuse_on_update: bool = True,
+    ) -> None:
+        self._init_settings(
+            eps_abs, eps_rel, eps_duality_gap_abs, eps_duality_gap_rel, max_iter,
+            preconditioner_reuse_on_update,
+        )
+
+    def solve(self, problem: BoxQP) -> Solution:
+        t0 = time.perf_counter()
+        status, x, iters, msg = self._run(
+            problem.n, 0, problem.H.T, problem.g, None, None, problem.lb, problem.ub
+        )
+        elapsed = time.perf_counter() - t0
+        if x is None or status == "infeasible":
+            return Solution(
+                x=None, status=status, solver=self.name, iterations=iters,
+                solve_time_s=elapsed, message=msg,
+            )
+        return Solution(
+            x=x,
+            status=status,
+            solver=self.name,
+            objective=problem.objective(x),
+            violation=problem.violation(x),
+            iterations=iters,
+            solve_time_s=elapsed,
+            message=msg,
+        )

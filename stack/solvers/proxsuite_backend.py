@@ -1,0 +1,321 @@
+"""ProxQP backends (name ``"proxsuite"``): ``proxsuite.proxqp.dense.QP`` with native boxes.
+
+- :class:`ProxsuiteLP` — the gait LP (paper eq. 8): ``H = 0`` (passed as ``None``), one
+  equality row, box ``lb ≤ x ≤ ub``.
+- :class:`ProxsuiteQP` — the contact-force QP (paper eq. 12): ``H = 2AᵀA``, ``g = −2Aᵀb``,
+  box ``lb ≤ x ≤ ub``.
+
+The ``QP`` object is built once (``init``) and then fed with ``update(...)`` every tick
+and solved with ``initial_guess = WARM_START_WITH_PREVIOUS_RESULT`` (the previous primal
+and dual solution and proximal parameters). It is rebuilt when the number of variables
+changes, after :meth:`reset`, and after any solve that did not end ``"solved"`` (the
+iterate of a failed solve is a poor warm start).
+
+Settings (see ``/work/shared/notes/measured-facts.md``, "Solvers"): ProxQP's defaults are
+**not** accurate on these problems. The LP needs ``eps_abs = 1e-9``, ``eps_rel = 0`` and
+``eps_primal_inf = eps_dual_inf = 0`` (otherwise it reports PRIMAL_INFEASIBLE on feasible
+LPs, 13 % of ticks cold) with a bounded ``max_iter``; the QP ``eps_abs = 1e-7``,
+``eps_rel = 0``. These are the constructor defaults. Settings are read when the ``QP``
+object is (re)built: after changing an attribute call :meth:`reset`.
+
+With ``eps_primal_inf = 0`` ProxQP never declares an LP infeasible: it runs to
+``max_iter``. A non-converged LP is therefore checked with
+:meth:`LinearProgram.is_feasible` (interval arithmetic, only on that slow path) and
+reported ``"infeasible"`` when the plane misses the box.
+
+Infinite upper bounds (``ub = +inf`` of the force QP): ProxQP represents a missing bound
+internally by ``sqrt(DBL_MAX) ≈ 1.34e154`` (``proxsuite::helpers::infinite_bound``) and
+clips bounds to it in its duality-gap computation. ``np.inf`` works in the box in 0.8.0,
+but to stay on the path ProxQP itself uses, bounds are clipped to ``±infinity`` (setting,
+default ``1e20``, far above any force in N) before they are passed.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from proxsuite import proxqp
+
+from .base import LPSolver, QPSolver
+from .problems import BoxQP, LinearProgram, Solution
+
+_STATUS = {
+    proxqp.QPSolverOutput.PROXQP_SOLVED: "solved",
+    proxqp.QPSolverOutput.PROXQP_MAX_ITER_REACHED: "max_iter",
+    proxqp.QPSolverOutput.PROXQP_PRIMAL_INFEASIBLE: "infeasible",
+    # Only produced with primal_infeasibility_solving = True (not used here): the
+    # closest feasible point of an infeasible problem.
+    proxqp.QPSolverOutput.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE: "infeasible",
+    proxqp.QPSolverOutput.PROXQP_DUAL_INFEASIBLE: "error",
+    proxqp.QPSolverOutput.PROXQP_NOT_RUN: "error",
+}
+
+
+class _ProxsuiteBackend:
+    """Shared life cycle of the persistent ``proxqp.dense.QP`` object."""
+
+    name = "proxsuite"
+
+    eps_abs: float
+    eps_rel: float
+    eps_primal_inf: float
+    eps_dual_inf: float
+    check_duality_gap: bool
+    eps_duality_gap_abs: float
+    eps_duality_gap_rel: float
+    max_iter: int
+    max_iter_in: int
+    update_preconditioner: bool
+    retry_cold: bool
+    infinity: float
+
+    def _init_settings(
+        self,
+        eps_abs: float,
+        eps_rel: float,
+        eps_primal_inf: float,
+        eps_dual_inf: float,
+        check_duality_gap: bool,
+        eps_duality_gap_abs: float,
+        eps_duality_gap_rel: float,
+        max_iter: int,
+        max_iter_in: int,
+        update_preconditioner: bool,
+        retry_cold: bool,
+        infinity: float,
+    ) -> None:
+        for key, value in (
+            ("eps_abs", eps_abs), ("eps_rel", eps_rel),
+            ("eps_primal_inf", eps_primal_inf), ("eps_dual_inf", eps_dual_inf),
+            ("eps_duality_gap_abs", eps_duality_gap_abs),
+            ("eps_duality_gap_rel", eps_duality_gap_rel),
+        ):
+            if not value >= 0.0:
+                raise ValueError(f"{key} must be >= 0, got {value!r}")
+        for key, value in (("max_iter", max_iter), ("max_iter_in", max_iter_in)):
+            if int(value) != value or value < 1:
+                raise ValueError(f"{key} must be a positive integer, got {value!r}")
+        if not infinity > 0.0:
+            raise ValueError(f"infinity must be > 0, got {infinity!r}")
+        self.eps_abs = float(eps_abs)
+        self.eps_rel = float(eps_rel)
+        self.eps_primal_inf = float(eps_primal_inf)
+        self.eps_dual_inf = float(eps_dual_inf)
+        self.check_duality_gap = bool(check_duality_gap)
+        self.eps_duality_gap_abs = float(eps_duality_gap_abs)
+        self.eps_duality_gap_rel = float(eps_duality_gap_rel)
+        self.max_iter = int(max_iter)
+        self.max_iter_in = int(max_iter_in)
+        self.update_preconditioner = bool(update_preconditioner)
+        self.retry_cold = bool(retry_cold)
+        self.infinity = float(infinity)
+        self._qp: proxqp.dense.QP | None = None
+        self._dims: tuple[int, int] = (0, 0)
+
+    def reset(self) -> None:
+        """Drop the ``QP`` object (and its warm start); the next solve rebuilds it cold."""
+        self._qp = None
+
+    def _new_qp(self, n: int, n_eq: int) -> proxqp.dense.QP:
+        qp = proxqp.dense.QP(n, n_eq, 0, True)
+        s = qp.settings
+        s.eps_abs = self.eps_abs
+        s.eps_rel = self.eps_rel
+        s.eps_primal_inf = self.eps_primal_inf
+        s.eps_dual_inf = self.eps_dual_inf
+        s.check_duality_gap = self.check_duality_gap
+        s.eps_duality_gap_abs = self.eps_duality_gap_abs
+        s.eps_duality_gap_rel = self.eps_duality_gap_rel
+        s.max_iter = self.max_iter
+        s.max_iter_in = self.max_iter_in
+        s.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+        s.verbose = False
+        return qp
+
+    def _box(self, lb: np.ndarray, ub: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        inf = self.infinity
+        return np.maximum(lb, -inf), np.minimum(ub, inf)
+
+    def _attempt(self, n, n_eq, H, g, A, b, l_box, u_box):
+        """One init/update + solve; returns (status, x copy, iterations, message)."""
+        qp = self._qp
+        try:
+            if qp is None or self._dims != (n, n_eq):
+                qp = self._new_qp(n, n_eq)
+                qp.init(H, g, A, b, None, None, None, l_box=l_box, u_box=u_box)
+                self._qp, self._dims = qp, (n, n_eq)
+            else:
+                qp.update(
+                    H, g, A, b, None, None, None, l_box=l_box, u_box=u_box,
+                    update_preconditioner=self.update_preconditioner,
+                )
+            qp.solve()
+        except (ValueError, RuntimeError) as exc:  # pybind11: std::invalid_argument etc.
+            self._qp = None
+            return "error", None, 0, f"{type(exc).__name__}: {exc}"
+        res = qp.results
+        info = res.info
+        status = _STATUS.get(info.status, "error")
+        x = res.x.copy()  # a view into the solver's workspace: overwritten next solve
+        if status != "solved":
+            self._qp = None  # do not warm start from a failed iterate
+        return status, x, int(info.iter), "" if status == "solved" else str(info.status)
+
+    def _run(self, n, n_eq, H, g, A, b, l_box, u_box, feasible=None):
+        """Warm solve, then (``retry_cold``) one cold retry on a fresh ``QP`` if it failed.
+
+        ``feasible`` (LP only) is called on failure; an infeasible problem is not retried.
+        Returns (status, x, total iterations, message).
+        """
+        warm = self._qp is not None and self._dims == (n, n_eq)
+        status, x, iters, msg = self._attempt(n, n_eq, H, g, A, b, l_box, u_box)
+        if status == "solved":
+            return status, x, iters, msg
+        if feasible is not None and not feasible():
+            return "infeasible", None, iters, "the equality plane does not meet the box"
+        if warm and self.retry_cold:
+            # _attempt dropped the QP object: this builds a fresh one (cold start).
+            status, x2, iters2, msg2 = self._attempt(n, n_eq, H, g, A, b, l_box, u_box)
+            msg = f"warm start ended {msg}; cold retry: {msg2 or 'solved'}"
+            return status, x2, iters + iters2, msg
+        return status, x, iters, msg
+
+
+class ProxsuiteLP(_ProxsuiteBackend, LPSolver):
+    """Gait LP (paper eq. 8) with ProxQP dense: ``min cᵀx, lb ≤ x ≤ ub, a_eqᵀx = b_eq``.
+
+    Args:
+        eps_abs: Absolute primal/dual residual tolerance (units of x, c).
+        eps_rel: Relative tolerance (0: purely absolute).
+        eps_primal_inf: Primal infeasibility tolerance (0: never declared, see module doc).
+        eps_dual_inf: Dual infeasibility tolerance (0: never declared).
+        check_duality_gap: Also require the duality gap below ``eps_duality_gap_abs``
+            (True: without it a warm start can stop with x off a bound by 1e-7 while
+            residuals are below 1e-9, objective errors up to 1e-3 seen; see module doc).
+        eps_duality_gap_abs: Absolute duality-gap tolerance (units of cᵀx).
+        eps_duality_gap_rel: Relative duality-gap tolerance (0: purely absolute).
+        max_iter: Iteration bound per solve attempt.
+        update_preconditioner: Recompute the Ruiz equilibration on every ``update``
+            (default False: reuse the one from ``init``).
+        retry_cold: After a failed warm-started solve, retry once on a fresh object.
+        infinity: Magnitude bounds are clipped to (LP bounds are finite anyway).
+    """
+
+    def __init__(
+        self,
+        *,
+        eps_abs: float = 1e-9,
+        eps_rel: float = 0.0,
+        eps_primal_inf: float = 0.0,
+        eps_dual_inf: float = 0.0,
+        check_duality_gap: bool = True,
+        eps_duality_gap_abs: float = 1e-9,
+        eps_duality_gap_rel: float = 0.0,
+        max_iter: int = 200,
+        max_iter_in: int = 1500,
+        update_preconditioner: bool = False,
+        retry_cold: bool = True,
+        infinity: float = 1e20,
+    ) -> None:
+        self._init_settings(
+            eps_abs, eps_rel, eps_primal_inf, eps_dual_inf, check_duality_gap,
+            eps_duality_gap_abs, eps_duality_gap_rel, max_iter, max_iter_in,
+            update_preconditioner,
+            retry_cold, infinity,
+        )
+        self._b = np.zeros(1)
+
+    def solve(self, problem: LinearProgram) -> Solution:
+        t0 = time.perf_counter()
+        n = problem.n
+        b = self._b
+        b[0] = problem.b_eq
+        status, x, iters, msg = self._run(
+            n, 1, None, problem.c, problem.a_eq.reshape(1, n), b, problem.lb, problem.ub,
+            feasible=problem.is_feasible,
+        )
+        elapsed = time.perf_counter() - t0
+        if x is None or status == "infeasible":
+            return Solution(
+                x=None, status=status, solver=self.name, iterations=iters,
+                solve_time_s=elapsed, message=msg,
+            )
+        return Solution(
+            x=x,
+            status=status,
+            solver=self.name,
+            objective=float(problem.c @ x),
+            violation=problem.violation(x),
+            iterations=iters,
+            solve_time_s=elapsed,
+            message=msg,
+        )
+
+
+class ProxsuiteQP(_ProxsuiteBackend, QPSolver):
+    """Force QP (paper eq. 12) with ProxQP dense: ``min ½xᵀHx + gᵀx, lb ≤ x ≤ ub``.
+
+    ``H = 2AᵀA`` and ``g = −2Aᵀb`` come from the :class:`BoxQP`; upper bounds may be
+    ``+inf`` (clipped to ``infinity``).
+
+    Args:
+        eps_abs: Absolute residual tolerance (units of the gradient of the cost).
+        eps_rel: Relative tolerance (0: purely absolute).
+        eps_primal_inf: Primal infeasibility tolerance (ProxQP default).
+        eps_dual_inf: Dual infeasibility tolerance (ProxQP default).
+        check_duality_gap: Also require the duality gap below ``eps_duality_gap_abs``
+            (default False: forces are within 1e-5 N without it, and it doubles p99).
+        eps_duality_gap_abs: Absolute duality-gap tolerance (units of the cost).
+        eps_duality_gap_rel: Relative duality-gap tolerance.
+        max_iter: Iteration bound per solve attempt.
+        update_preconditioner: Recompute the Ruiz equilibration on every ``update``.
+        retry_cold: After a failed warm-started solve, retry once on a fresh object.
+        infinity: Magnitude bounds are clipped to (``+inf`` upper bounds become this).
+    """
+
+    def __init__(
+        self,
+        *,
+        eps_abs: float = 1e-7,
+        eps_rel: float = 0.0,
+        eps_primal_inf: float = 1e-4,
+        eps_dual_inf: float = 1e-4,
+        check_duality_gap: bool = False,
+        eps_duality_gap_abs: float = 1e-4,
+        eps_duality_gap_rel: float = 0.0,
+        max_iter: int = 1000,
+        max_iter_in: int = 1500,
+        update_preconditioner: bool = False,
+        retry_cold: bool = True,
+        infinity: float = 1e20,
+    ) -> None:
+        self._init_settings(
+            eps_abs, eps_rel, eps_primal_inf, eps_dual_inf, check_duality_gap,
+            eps_duality_gap_abs, eps_duality_gap_rel, max_iter, max_iter_in,
+            update_preconditioner,
+            retry_cold, infinity,
+        )
+
+    def solve(self, problem: BoxQP) -> Solution:
+        t0 = time.perf_counter()
+        l_box, u_box = self._box(problem.lb, problem.ub)
+        status, x, iters, msg = self._run(
+            problem.n, 0, problem.H, problem.g, None, None, l_box, u_box
+        )
+        elapsed = time.perf_counter() - t0
+        if x is None or status == "infeasible":
+            return Solution(
+                x=None, status=status, solver=self.name, iterations=iters,
+                solve_time_s=elapsed, message=msg,
+            )
+        return Solution(
+            x=x,
+            status=status,
+            solver=self.name,
+            objective=problem.objective(x),
+            violation=problem.violation(x),
+            iterations=iters,
+            solve_time_s=elapsed,
+            message=msg,
+        )
