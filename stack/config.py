@@ -43,7 +43,7 @@ class QualityConfig:
 
     w1: float = 0.99
     w2: float = 0.01
-    delta_q: float = 0.0082
+    delta_q: float = 0.0043
     min_hold_time: float = 0.3
 
     def __post_init__(self) -> None:

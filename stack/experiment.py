@@ -18,7 +18,7 @@ from .config import ControllerConfig, config_from_dict
 from .controller import DualStageController, Mode, quat_to_matrix
 from .messages import TorqueCommand
 from .model import HandModel
-from .plant import ARMATURE, Disturbance, ObjectSpec, Plant, PlantConfig
+from .plant import ARMATURE, ContactSpec, Disturbance, ObjectSpec, Plant, PlantConfig
 
 
 @dataclass(frozen=True)
@@ -37,6 +37,7 @@ class ExperimentSpec:
         open_radius: Horizontal distance of the fingertip centres from the object's axis
             at the start [m].
         physics_dt: Plant time step [s].
+        contact: MuJoCo contact settings of the plant.
     """
 
     object: ObjectSpec = field(default_factory=ObjectSpec)
@@ -49,6 +50,7 @@ class ExperimentSpec:
     seed: int = 0
     open_radius: float = 0.065
     physics_dt: float = 0.0005
+    contact: ContactSpec = field(default_factory=ContactSpec)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.duration) and self.duration > 0):
@@ -97,7 +99,7 @@ def run_experiment(spec: ExperimentSpec, progress=None) -> RunResult:
         force=(spec.disturbance_n, 0.0, 0.0), start=spec.disturbance_at,
         duration=spec.disturbance_duration if spec.disturbance_n > 0 else 0.0)
     pc = PlantConfig(physics_dt=spec.physics_dt, control_dt=cc.control_dt, object=spec.object,
-                     disturbance=dist, seed=spec.seed)
+                     disturbance=dist, seed=spec.seed, contact=spec.contact)
     plant = Plant(pc)
     model = HandModel(pc.urdf, armature=ARMATURE)
     ctrl = DualStageController(cc, model)

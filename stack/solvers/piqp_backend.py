@@ -17,6 +17,13 @@ Settings (see ``/work/shared/notes/measured-facts.md``, "Solvers"): PIQP's defau
 ``eps_abs = 1e-8``, ``eps_duality_gap_abs = 1e-9`` (QP) — the constructor defaults.
 Settings are read when the solver is (re)built: after changing an attribute call
 :meth:`reset`.
+
+PIQP 0.7 quirk: ``setup``/``update`` with mismatched dimensions do **not** raise; they
+print e.g. "P has wrong dimensions" to stderr and return. A following ``solve()`` then
+re-solves the previous problem and reports PIQP_SOLVED with the *old* x, or, after a
+failed ``setup``, prints "Solver not setup yet" and segfaults. NaN bounds are accepted
+silently too. This backend therefore runs ``setup`` again whenever n changes, and relies
+on :class:`LinearProgram` / :class:`BoxQP` for consistent shapes and non-NaN data.
 """
 
 from __future__ import annotations

@@ -12,16 +12,34 @@ changes, after :meth:`reset`, and after any solve that did not end ``"solved"`` 
 iterate of a failed solve is a poor warm start).
 
 Settings (see ``/work/shared/notes/measured-facts.md``, "Solvers"): ProxQP's defaults are
-**not** accurate on these problems. The LP needs ``eps_abs = 1e-9``, ``eps_rel = 0`` and
-``eps_primal_inf = eps_dual_inf = 0`` (otherwise it reports PRIMAL_INFEASIBLE on feasible
-LPs, 13 % of ticks cold) with a bounded ``max_iter``; the QP ``eps_abs = 1e-7``,
-``eps_rel = 0``. These are the constructor defaults. Settings are read when the ``QP``
-object is (re)built: after changing an attribute call :meth:`reset`.
+**not** accurate on these problems. Constructor defaults, all measured on 2000-tick
+streams of this project's problems against :mod:`.exact`:
 
-With ``eps_primal_inf = 0`` ProxQP never declares an LP infeasible: it runs to
-``max_iter``. A non-converged LP is therefore checked with
+- ``eps_abs = 1e-9`` (LP) / ``1e-7`` (QP), ``eps_rel = 0``; for the LP also
+  ``eps_primal_inf = eps_dual_inf = 0`` (otherwise PRIMAL_INFEASIBLE on feasible LPs,
+  13 % of ticks cold).
+- ``check_duality_gap = True`` with ``eps_duality_gap_abs = 1e-9`` (LP) / ``1e-6`` (QP,
+  cost ~1e4), ``eps_duality_gap_rel = 0``. ProxQP stops on the primal and dual residuals
+  only; a warm start can stop after 1-2 iterations on the wrong active set (x 1e-7 inside
+  a bound whose multiplier is non-zero). Without the gap test: LP objective errors up to
+  1e-3 (11 of 8000 ticks above 1e-8), QP forces off by up to 1.3e-4 N and QP objective
+  by 5e-5 relative. With it: LP ≤ 2e-9, forces ≤ 3e-6 N, objective ≤ 5e-9 relative, at
+  no cost in median time.
+- ``max_iter = max_iter_in = 50``. ``max_iter`` does not bound ProxQP's inner loop
+  (``max_iter_in``, default 1500): one warm LP tick ran 3008 inner iterations (5 outer),
+  20 ms. Cold solves need ≤ 18 (LP) / ≤ 35 (QP) iterations on these problems.
+- ``retry_cold = True``: a warm start occasionally fails on a feasible problem
+  (PRIMAL_INFEASIBLE even with ``eps_primal_inf = 0``, or MAX_ITER) that a cold solve
+  converges on — about 1 tick in 2000-3000 for both problems — so a failed warm solve is
+  retried once on a fresh object (the returned ``iterations`` count both attempts).
+
+Settings are read when the ``QP`` object is (re)built: after changing an attribute call
+:meth:`reset`.
+
+With ``eps_primal_inf = 0`` ProxQP does not declare an LP infeasible: it runs to
+``max_iter``. A failed LP solve is therefore checked with
 :meth:`LinearProgram.is_feasible` (interval arithmetic, only on that slow path) and
-reported ``"infeasible"`` when the plane misses the box.
+reported ``"infeasible"`` (without a cold retry) when the plane misses the box.
 
 Infinite upper bounds (``ub = +inf`` of the force QP): ProxQP represents a missing bound
 internally by ``sqrt(DBL_MAX) ≈ 1.34e154`` (``proxsuite::helpers::infinite_bound``) and
@@ -191,11 +209,11 @@ class ProxsuiteLP(_ProxsuiteBackend, LPSolver):
         eps_primal_inf: Primal infeasibility tolerance (0: never declared, see module doc).
         eps_dual_inf: Dual infeasibility tolerance (0: never declared).
         check_duality_gap: Also require the duality gap below ``eps_duality_gap_abs``
-            (True: without it a warm start can stop with x off a bound by 1e-7 while
-            residuals are below 1e-9, objective errors up to 1e-3 seen; see module doc).
+            (needed for accuracy, see module doc).
         eps_duality_gap_abs: Absolute duality-gap tolerance (units of cᵀx).
         eps_duality_gap_rel: Relative duality-gap tolerance (0: purely absolute).
-        max_iter: Iteration bound per solve attempt.
+        max_iter: Outer iteration bound per solve attempt.
+        max_iter_in: Inner iteration bound per outer iteration.
         update_preconditioner: Recompute the Ruiz equilibration on every ``update``
             (default False: reuse the one from ``init``).
         retry_cold: After a failed warm-started solve, retry once on a fresh object.
@@ -212,8 +230,8 @@ class ProxsuiteLP(_ProxsuiteBackend, LPSolver):
         check_duality_gap: bool = True,
         eps_duality_gap_abs: float = 1e-9,
         eps_duality_gap_rel: float = 0.0,
-        max_iter: int = 200,
-        max_iter_in: int = 1500,
+        max_iter: int = 50,
+        max_iter_in: int = 50,
         update_preconditioner: bool = False,
         retry_cold: bool = True,
         infinity: float = 1e20,
@@ -221,8 +239,7 @@ class ProxsuiteLP(_ProxsuiteBackend, LPSolver):
         self._init_settings(
             eps_abs, eps_rel, eps_primal_inf, eps_dual_inf, check_duality_gap,
             eps_duality_gap_abs, eps_duality_gap_rel, max_iter, max_iter_in,
-            update_preconditioner,
-            retry_cold, infinity,
+            update_preconditioner, retry_cold, infinity,
         )
         self._b = np.zeros(1)
 
@@ -265,10 +282,12 @@ class ProxsuiteQP(_ProxsuiteBackend, QPSolver):
         eps_primal_inf: Primal infeasibility tolerance (ProxQP default).
         eps_dual_inf: Dual infeasibility tolerance (ProxQP default).
         check_duality_gap: Also require the duality gap below ``eps_duality_gap_abs``
-            (default False: forces are within 1e-5 N without it, and it doubles p99).
-        eps_duality_gap_abs: Absolute duality-gap tolerance (units of the cost).
-        eps_duality_gap_rel: Relative duality-gap tolerance.
-        max_iter: Iteration bound per solve attempt.
+            (needed for accurate forces, see module doc).
+        eps_duality_gap_abs: Absolute duality-gap tolerance (units of the cost, which is
+            ~1e4 for the force QP with α3 = 1000).
+        eps_duality_gap_rel: Relative duality-gap tolerance (0: purely absolute).
+        max_iter: Outer iteration bound per solve attempt.
+        max_iter_in: Inner iteration bound per outer iteration.
         update_preconditioner: Recompute the Ruiz equilibration on every ``update``.
         retry_cold: After a failed warm-started solve, retry once on a fresh object.
         infinity: Magnitude bounds are clipped to (``+inf`` upper bounds become this).
@@ -281,11 +300,11 @@ class ProxsuiteQP(_ProxsuiteBackend, QPSolver):
         eps_rel: float = 0.0,
         eps_primal_inf: float = 1e-4,
         eps_dual_inf: float = 1e-4,
-        check_duality_gap: bool = False,
-        eps_duality_gap_abs: float = 1e-4,
+        check_duality_gap: bool = True,
+        eps_duality_gap_abs: float = 1e-6,
         eps_duality_gap_rel: float = 0.0,
-        max_iter: int = 1000,
-        max_iter_in: int = 1500,
+        max_iter: int = 50,
+        max_iter_in: int = 50,
         update_preconditioner: bool = False,
         retry_cold: bool = True,
         infinity: float = 1e20,
@@ -293,8 +312,7 @@ class ProxsuiteQP(_ProxsuiteBackend, QPSolver):
         self._init_settings(
             eps_abs, eps_rel, eps_primal_inf, eps_dual_inf, check_duality_gap,
             eps_duality_gap_abs, eps_duality_gap_rel, max_iter, max_iter_in,
-            update_preconditioner,
-            retry_cold, infinity,
+            update_preconditioner, retry_cold, infinity,
         )
 
     def solve(self, problem: BoxQP) -> Solution:

@@ -1,0 +1,136 @@
+"""A short closed-loop run in CI: grasp, lift, at least one gait, the object held.
+
+The long runs of the paper's experiments (40 s) are `fingergait run` invocations; see
+the reproduction issue's note for their figures.
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from stack.config import ControllerConfig, config_from_dict
+from stack.controller import DualStageController, Mode
+from stack.experiment import ExperimentSpec, initial_configuration, run_experiment
+from stack.messages import Tactile
+from stack.model import HandModel
+from stack.plant import ARMATURE, Plant, PlantConfig
+from stack.solvers.problems import Solution
+
+DURATION = 6.0  # [s] simulated: grasp ≈ 0.24 s, lift 1 s, rotation from 1.7 s, first gait ≈ 4.7 s
+LIFT_TOL = 0.004  # object at least lift − 4 mm above its start at the end [m]
+ORIENTATION_TOL = 0.03  # max orientation error after settling [rad]
+POSITION_TOL = 0.008  # max position error after settling [m]
+
+
+@pytest.fixture(scope="module", params=["exact", "proxsuite", "piqp"])
+def short_run(request):
+    spec = ExperimentSpec(duration=DURATION, controller=ControllerConfig(solver=request.param))
+    return spec, run_experiment(spec)
+
+
+def test_short_run_grasps_lifts_gaits_and_holds(short_run):
+    spec, result = short_run
+    s, series = result.summary, result.series
+    assert not s["dropped"]
+    assert s["gait_count"] >= 1
+    assert s["lp_failures"] == 0 and s["qp_failures"] == 0
+    z = series["object_pos"][:, 2]
+    assert z[-1] >= spec.object.half_height + spec.controller.task.lift - LIFT_TOL
+    assert s["max_orientation_error_rad"] <= ORIENTATION_TOL
+    assert s["max_position_error_m"] <= POSITION_TOL
+    assert s["rotation_rad"] > 0.5 * s["desired_rotation_rad"] > 0
+    assert s["qdot_positive_fraction"] >= 0.95
+
+
+def test_mode_sequence(short_run):
+    _, result = short_run
+    mode = result.series["mode"]
+    # collapse repeats: APPROACH → HOLD → GAIT → HOLD ...
+    seq = [int(mode[0])] + [int(m) for a, m in zip(mode[:-1], mode[1:]) if m != a]
+    assert seq[:4] == [Mode.APPROACH, Mode.HOLD, Mode.GAIT, Mode.HOLD]
+    assert Mode.LOST not in seq
+    breaking = result.series["breaking"]
+    assert ((breaking >= 0) == (mode == Mode.GAIT)).all()
+
+
+def _run_until(ctrl, plant, obs, predicate, max_ticks):
+    for _ in range(max_ticks):
+        cmd, diag = ctrl.step(obs)
+        if predicate(diag):
+            return obs, diag
+        obs = plant.step(cmd)
+    raise AssertionError("condition not reached")
+
+
+def _setup(solver="exact"):
+    plant = Plant(PlantConfig())
+    model = HandModel(armature=ARMATURE)
+    ctrl = DualStageController(ControllerConfig(solver=solver), model)
+    az = np.arange(4) * np.pi / 2
+    targets = np.stack([0.065 * np.cos(az), 0.065 * np.sin(az), np.full(4, 0.05)], 1)
+    return ctrl, plant, plant.reset(initial_configuration(model, targets))
+
+
+def test_holding_contact_lost_aborts_gait():
+    ctrl, plant, obs = _setup()
+    obs, diag = _run_until(ctrl, plant, obs, lambda d: d.mode == Mode.GAIT, 4000)
+    b = diag.breaking
+    holder = (b + 1) % 4
+    obs = plant.step(ctrl.step(obs)[0])
+    tac = obs.tactile
+    flags = tac.in_contact.copy()
+    flags[holder] = False
+    force = tac.normal_force.copy()
+    force[holder] = 0.0
+    lost = dataclasses.replace(obs, tactile=Tactile(flags, force, tac.location))
+    cmd, diag = ctrl.step(lost)
+    # the gait is aborted; with fewer than three contacts left (the sliding finger may be
+    # off the surface at this tick) the controller is LOST rather than HOLD
+    assert diag.mode == (Mode.HOLD if flags.sum() >= 3 else Mode.LOST)
+    assert diag.gait_event == "abort"
+    assert ctrl.gait_log[-1]["kind"] == "abort"
+    assert np.isfinite(cmd.tau).all()
+    # the finger without contact is excluded from the force QP
+    assert np.all(diag.forces[3 * holder: 3 * holder + 3] == 0)
+
+
+def test_fewer_than_three_contacts_is_lost_mode():
+    ctrl, plant, obs = _setup()
+    obs, _ = _run_until(ctrl, plant, obs, lambda d: d.mode == Mode.HOLD, 1000)
+    tac = obs.tactile
+    flags = np.array([True, False, True, False])
+    lost = dataclasses.replace(obs, tactile=Tactile(flags, tac.normal_force * flags, tac.location))
+    cmd, diag = ctrl.step(lost)
+    assert diag.mode == Mode.LOST
+    assert np.isfinite(cmd.tau).all()
+    cmd, diag = ctrl.step(obs)  # contacts back
+    assert diag.mode == Mode.HOLD
+
+
+class _FailingSolver:
+    name = "failing"
+
+    def solve(self, problem):
+        return Solution(x=None, status="error", solver=self.name, message="forced failure")
+
+    def reset(self):
+        pass
+
+
+def test_solver_failures_fall_back_and_are_counted():
+    ctrl, plant, obs = _setup()
+    obs, diag = _run_until(ctrl, plant, obs, lambda d: d.mode == Mode.GAIT, 4000)
+    f_before = diag.forces.copy()
+    ctrl.qp_solver = _FailingSolver()
+    ctrl.lp_solver = _FailingSolver()
+    qdot_prev = ctrl.qdot_des_prev.copy()
+    obs = plant.step(ctrl.step(obs)[0])
+    cmd, diag = ctrl.step(obs)
+    assert diag.qp_status == "error" and diag.lp_status == "error"
+    assert ctrl.counters["qp_fail"] == 2 and ctrl.counters["lp_fail"] == 2
+    # previous forces for the still-active contacts, previous velocity clipped to the box
+    active = np.repeat(diag.in_contact, 3) & (np.arange(12) // 3 != diag.breaking)
+    np.testing.assert_allclose(diag.forces[active], f_before[active])
+    assert np.isfinite(cmd.tau).all()
+    assert np.abs(ctrl.qdot_des_prev - qdot_prev).max() <= ctrl.config.gait.sigma * 2 + 1e-12
