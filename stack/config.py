@@ -37,18 +37,24 @@ class QualityConfig:
         w1: Weight of the object grasp quality Q_o in Q (eq. 3) [1/m²].
         w2: Weight of the hand manipulability Q_h in Q (eq. 3) [1].
         delta_q: Gait trigger δ_Q: a gait starts when Q < δ_Q with all fingers holding [1].
+            ``None`` (default) uses ``Q_ref − delta_q_drop`` instead.
+        delta_q_drop: With ``delta_q = None``: δ_Q = Q_ref − delta_q_drop, where Q_ref is
+            Q when manipulation starts (ours: Q_o scales with the object's size², so an
+            absolute δ_Q holds for one object only; the drop is driven by Q_h and does not
+            depend on size) [1].
         min_hold_time: Minimum time all four fingers hold between two gaits [s] (ours:
             lets the contact forces of the re-placed finger settle).
     """
 
     w1: float = 0.99
     w2: float = 0.01
-    delta_q: float = 0.0043
+    delta_q: float | None = None
+    delta_q_drop: float = 0.0004
     min_hold_time: float = 0.3
 
     def __post_init__(self) -> None:
-        _positive(self, "w1", "w2", "min_hold_time")
-        if not math.isfinite(self.delta_q):
+        _positive(self, "w1", "w2", "min_hold_time", "delta_q_drop")
+        if self.delta_q is not None and not math.isfinite(self.delta_q):
             raise ConfigError(f"QualityConfig.delta_q must be finite, got {self.delta_q!r}")
 
 
@@ -68,6 +74,12 @@ class GaitConfig:
         min_duration: Q̇ < δ ends a gait only after this long (the σ ramp starts from
             rest, so Q̇ is below δ on the first ticks by construction) [s].
         max_duration: A gait is ended after this long in any case [s].
+        termination: Which Q̇ is compared with δ: ``"achievable"`` (ours): the
+            best Q̇ over (8b)+(8c) without the rate bound (8d), i.e. the quality can no
+            longer be improved along the surface (a stationary point of Q, cf. the
+            gradient-projection reading of Sec. 4.3); ``"planned"`` (default, the paper): the LP optimum
+            cᵀq̇_des with (8d), which with σ-limited velocity can fall below δ while the
+            finger is still far from a better place.
     """
 
     qdot_min: float = -1.0
@@ -80,8 +92,11 @@ class GaitConfig:
     f_des: float = 0.5
     min_duration: float = 0.2
     max_duration: float = 3.0
+    termination: str = "planned"
 
     def __post_init__(self) -> None:
+        if self.termination not in ("achievable", "planned"):
+            raise ConfigError(f"GaitConfig.termination must be 'achievable' or 'planned', got {self.termination!r}")
         if not (self.qdot_min < 0 < self.qdot_max):
             raise ConfigError(f"GaitConfig: need qdot_min < 0 < qdot_max, got {self.qdot_min}, {self.qdot_max}")
         _positive(self, "sigma", "delta", "q_thres_fraction", "kv", "kf", "f_des", "max_duration")
@@ -239,6 +254,12 @@ def _build(cls, data: dict, path: str):
         if dataclasses.is_dataclass(hint):
             kwargs[key] = _build(hint, value, where)
             continue
+        args_ = typing.get_args(hint)
+        if type(None) in args_ and len(args_) == 2:
+            if value is None:
+                kwargs[key] = None
+                continue
+            hint = next(a for a in args_ if a is not type(None))
         origin = typing.get_origin(hint)
         if origin is tuple:
             if not isinstance(value, (list, tuple)) or not all(

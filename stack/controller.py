@@ -33,6 +33,8 @@ from .config import ControllerConfig
 from .messages import Observation, TorqueCommand
 from .model import HandKinematics, HandModel
 from .solvers import make_lp_solver, make_qp_solver
+from .solvers.exact import ExactLP
+from .solvers.problems import LinearProgram
 
 
 class Mode(enum.IntEnum):
@@ -117,6 +119,8 @@ class Diagnostics:
         breaking: Index of the breaking finger, −1 if none.
         Q, Q_o, Q_h: Grasp quality (eq. 3) and its terms for the current/candidate free finger.
         qdot_rate: LP optimum Q̇* = cᵀq̇_des of the gait LP (eq. 8) [1/s], NaN outside gaits.
+        qdot_des: Planned joint velocity of the breaking finger (3,) [rad/s], NaN outside gaits.
+        qdot_achievable: Best Q̇ over (8b)+(8c) without (8d) [1/s], NaN outside gaits.
         lp_status, qp_status: Solver status strings ("" when not solved this tick).
         lp_repaired: Whether the gait LP box was repaired (see planner.build_gait_lp).
         pose_error: Object pose error x_o − x_des (6,) [m, rad].
@@ -133,6 +137,8 @@ class Diagnostics:
     Q_o: float = float("nan")
     Q_h: float = float("nan")
     qdot_rate: float = float("nan")
+    qdot_des: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    qdot_achievable: float = float("nan")
     lp_status: str = ""
     qp_status: str = ""
     lp_repaired: bool = False
@@ -178,6 +184,7 @@ class DualStageController:
         self.q_thres = self.config.gait.q_thres_fraction * (self.q_max - self.q_min)
         self.kv = np.diag(self.config.gait.kv)
         self.kf = np.diag(self.config.gait.kf)
+        self._achievable = ExactLP()
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -198,6 +205,7 @@ class DualStageController:
         self.qp_solver.reset()
         self.counters = {"lp_fail": 0, "qp_fail": 0, "lp_repaired": 0, "gaits": 0, "gait_aborts": 0}
         self.gait_log: list[dict] = []
+        self.q_ref: float | None = None
         self._gait_q_start = float("nan")
 
     # -------------------------------------------------------------- sensing
@@ -279,7 +287,11 @@ class DualStageController:
             cand = quality.select_breaking_finger(q, self.q_min, self.q_max, c.points,
                                                   cfg.quality.w1, cfg.quality.w2)
             gq = self._quality(q, c, cand)
-            if (cfg.task.gaits and n_contact == 4 and gq.Q < cfg.quality.delta_q
+            if self.q_ref is None and n_contact == 4:
+                self.q_ref = gq.Q
+            delta_q = (cfg.quality.delta_q if cfg.quality.delta_q is not None
+                       else (self.q_ref if self.q_ref is not None else -np.inf) - cfg.quality.delta_q_drop)
+            if (cfg.task.gaits and n_contact == 4 and gq.Q < delta_q
                     and obs.t - self.hold_since >= cfg.quality.min_hold_time):
                 self.mode = Mode.GAIT
                 self.breaking = cand
@@ -309,7 +321,6 @@ class DualStageController:
             g = cfg.gait
             glp = planner.build_gait_lp(coef, a, self.qdot_des_prev, g.qdot_min, g.qdot_max, g.sigma)
             sol = self.lp_solver.solve(glp.lp)
-            times["lp"] = time.perf_counter() - t_lp0
             diag.lp_status = sol.status
             diag.lp_repaired = glp.repaired
             self.counters["lp_repaired"] += int(glp.repaired)
@@ -318,11 +329,20 @@ class DualStageController:
             else:
                 self.counters["lp_fail"] += 1
                 qdot_des = np.clip(self.qdot_des_prev, glp.lp.lb, glp.lp.ub)
+            times["lp"] = time.perf_counter() - t_lp0
             self.qdot_des_prev = qdot_des
+            diag.qdot_des = qdot_des
             diag.qdot_rate = float(coef @ qdot_des)
             tau[sl] += self._press(b, c, qdot[b], qdot_des)
             elapsed = obs.t - self.gait_since
-            done = (elapsed >= g.min_duration and diag.qdot_rate < g.delta) or elapsed >= g.max_duration
+            if g.termination == "achievable":
+                best = self._achievable.solve(LinearProgram(
+                    -coef, a, 0.0, np.full(3, g.qdot_min), np.full(3, g.qdot_max)))
+                rate = -best.objective if best.success else float("nan")
+                diag.qdot_achievable = rate
+            else:
+                rate = diag.qdot_rate
+            done = (elapsed >= g.min_duration and rate < g.delta) or elapsed >= g.max_duration
             if done and c.in_contact[b]:
                 self._end_gait(obs.t, "end", diag, q, c)
 

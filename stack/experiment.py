@@ -18,7 +18,7 @@ from .config import ControllerConfig, config_from_dict
 from .controller import DualStageController, Mode, quat_to_matrix
 from .messages import TorqueCommand
 from .model import HandModel
-from .plant import ARMATURE, ContactSpec, Disturbance, ObjectSpec, Plant, PlantConfig
+from .plant import ARMATURE, ActuatorSpec, ContactSpec, Disturbance, ObjectSpec, Plant, PlantConfig
 
 
 @dataclass(frozen=True)
@@ -51,6 +51,8 @@ class ExperimentSpec:
     open_radius: float = 0.065
     physics_dt: float = 0.0005
     contact: ContactSpec = field(default_factory=ContactSpec)
+    armature: float = ARMATURE
+    actuator: ActuatorSpec = field(default_factory=ActuatorSpec)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.duration) and self.duration > 0):
@@ -99,9 +101,10 @@ def run_experiment(spec: ExperimentSpec, progress=None) -> RunResult:
         force=(spec.disturbance_n, 0.0, 0.0), start=spec.disturbance_at,
         duration=spec.disturbance_duration if spec.disturbance_n > 0 else 0.0)
     pc = PlantConfig(physics_dt=spec.physics_dt, control_dt=cc.control_dt, object=spec.object,
-                     disturbance=dist, seed=spec.seed, contact=spec.contact)
+                     disturbance=dist, seed=spec.seed, contact=spec.contact, armature=spec.armature,
+                     actuator=spec.actuator)
     plant = Plant(pc)
-    model = HandModel(pc.urdf, armature=ARMATURE)
+    model = HandModel(pc.urdf, armature=spec.armature)
     ctrl = DualStageController(cc, model)
     z_c = spec.object.half_height
     az = np.array([0.0, 0.5, 1.0, 1.5]) * math.pi
@@ -114,7 +117,7 @@ def run_experiment(spec: ExperimentSpec, progress=None) -> RunResult:
                            "lp_ok", "qp_ok")}
     arr = {k: np.full((n, d), np.nan) for k, d in (
         ("object_pos", 3), ("object_yaw", 1), ("des_pos", 3), ("des_yaw", 1), ("pose_error", 6),
-        ("q", 12), ("normal_force", 4), ("forces", 12), ("tau", 12))}
+        ("q", 12), ("qdot", 12), ("qdot_des", 3), ("normal_force", 4), ("forces", 12), ("tau", 12))}
     yaw_prev, yaw_unwrapped = None, 0.0
     t_manip0 = None
     for i in range(n):
@@ -127,7 +130,7 @@ def run_experiment(spec: ExperimentSpec, progress=None) -> RunResult:
         rec["Q_h"].append(diag.Q_h)
         rec["qdot_rate"].append(diag.qdot_rate)
         rec["tick_s"].append(diag.times["total"])
-        rec["lp_ok"].append(diag.lp_status in ("", "solved"))
+        rec["lp_ok"].append(diag.lp_status in ("", "solved", "off-surface"))
         rec["qp_ok"].append(diag.qp_status in ("", "solved"))
         R = quat_to_matrix(*obs.object_quat)
         yaw = _yaw(R)
@@ -143,6 +146,8 @@ def run_experiment(spec: ExperimentSpec, progress=None) -> RunResult:
             arr["des_yaw"][i] = diag.desired.yaw
             arr["pose_error"][i] = diag.pose_error
         arr["q"][i] = obs.q
+        arr["qdot"][i] = obs.qdot
+        arr["qdot_des"][i] = diag.qdot_des
         arr["normal_force"][i] = obs.tactile.normal_force
         arr["forces"][i] = diag.forces
         arr["tau"][i] = cmd.tau

@@ -21,6 +21,7 @@ offending argument (wrong shape, non-finite entries, out-of-range scalars).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -75,7 +76,7 @@ def _scalar(name: str, value, *, positive: bool = False) -> float:
         x = float(value)
     except (TypeError, ValueError):
         raise ValueError(f"{name} must be a real scalar, got {value!r}") from None
-    if not np.isfinite(x):
+    if not math.isfinite(x):
         raise ValueError(f"{name} must be finite, got {x}")
     if x < 0.0 or (positive and x == 0.0):
         raise ValueError(f"{name} must be {'> 0' if positive else '>= 0'}, got {x}")
@@ -96,43 +97,49 @@ def _mask(name: str, value, k: int) -> np.ndarray:
 
 def _unit_normals(name: str, n: np.ndarray) -> np.ndarray:
     """Normalise rows of a (k, 3) array (defensive: inputs are meant to be unit already)."""
-    norm = np.linalg.norm(n, axis=1, keepdims=True)
+    norm = np.sqrt(np.add.reduce(n * n, axis=1, keepdims=True))  # == np.linalg.norm(axis=1)
     if (norm < _MIN_NORMAL_NORM).any():
         raise ValueError(f"{name} has (near-)zero rows; normals must be unit vectors")
     return n / norm
 
 
-def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise cross product of (k, 3) arrays (np.cross is ~10× slower on tiny inputs)."""
-    out = np.empty_like(b)
-    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
-    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
-    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
-    return out
-
-
-def _skew_batch(r: np.ndarray) -> np.ndarray:
-    """Cross-product matrices of the rows of ``r`` (k, 3) → (k, 3, 3): ``S_k v = r_k × v``."""
-    S = np.zeros((r.shape[0], 3, 3))
-    S[:, 0, 1], S[:, 0, 2] = -r[:, 2], r[:, 1]
-    S[:, 1, 0], S[:, 1, 2] = r[:, 2], -r[:, 0]
-    S[:, 2, 0], S[:, 2, 1] = -r[:, 1], r[:, 0]
-    return S
-
-
 # ----------------------------------------------------------------------------------------
 # friction pyramids (eq. 12d-e)
 # ----------------------------------------------------------------------------------------
+#: Seed axes ``(x if |n_z| > 0.9 else z)`` as columns [z, x], rows cycled (s0, s1, s2, s0, s1)
+#: so that rows 1:4 and 2:5 are the two cyclic shifts used by the cross product.
+_SEED_CYCLED = np.array([[0.0, 1.0], [0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])
+#: Row order (0, 1, 2, 0, 1) of a cyclically extended (3, k) array.
+_CYCLE = np.array([0, 1, 2, 0, 1])
+
+
+def _tangents_t(n: np.ndarray) -> np.ndarray:
+    """:func:`_tangents` in transposed layout: ``T`` (2, 3, k) with ``T[0] = t1ᵀ``,
+    ``T[1] = t2ᵀ``.
+
+    Whole-array arithmetic on cyclically extended (5, k) copies (rows 1:4 and 2:5 are
+    the two cyclic shifts), so each cross product is three numpy calls; every entry is
+    computed with the same floating-point operations, in the same order, as the
+    row-wise ``seed × n``, its normalisation and ``n × t1``.
+    """
+    k = n.shape[0]
+    nT = n.T
+    N = nT[_CYCLE]  # (5, k): n0 n1 n2 n0 n1
+    S = _SEED_CYCLED.take((np.abs(nT[2]) > _AXIS_SWITCH).view(np.uint8), axis=1)
+    t1 = np.empty((5, k))  # t1 with rows cycled like N
+    np.subtract(S[1:4] * N[2:5], S[2:5] * N[1:4], out=t1[:3])
+    t1[:3] /= np.sqrt(np.einsum("ji,ji->i", t1[:3], t1[:3]))  # norm ≥ sqrt(1 − 0.9²)
+    t1[3:] = t1[:2]
+    T = np.empty((2, 3, k))
+    T[0] = t1[:3]
+    np.subtract(N[1:4] * t1[2:5], N[2:5] * t1[1:4], out=T[1])
+    return T
+
+
 def _tangents(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Vectorised :func:`tangent_basis` on unit rows ``n`` (k, 3)."""
-    seed = np.zeros_like(n)
-    use_x = np.abs(n[:, 2]) > _AXIS_SWITCH
-    seed[~use_x, 2] = 1.0
-    seed[use_x, 0] = 1.0
-    t1 = _cross_rows(seed, n)
-    t1 /= np.sqrt(np.einsum("ij,ij->i", t1, t1))[:, None]  # norm ≥ sqrt(1 − 0.9²) ≈ 0.436
-    t2 = _cross_rows(n, t1)
-    return t1, t2
+    T = _tangents_t(n)
+    return T[0].T, T[1].T
 
 
 def tangent_basis(n) -> tuple[np.ndarray, np.ndarray]:
@@ -164,11 +171,22 @@ def tangent_basis(n) -> tuple[np.ndarray, np.ndarray]:
     return (t1[0], t2[0]) if single else (t1, t2)
 
 
+def _pyramids_t(n: np.ndarray, mu: float) -> np.ndarray:
+    """:func:`_pyramids` in transposed layout (4 edges, 3, k): ``P[j, :, k]`` is edge j
+    of contact k."""
+    U = mu * _tangents_t(n)  # (2, 3, k)
+    m = -n.T
+    # edges (t1, −t1, t2, −t2): −n + μ(−t) ≡ −n − μt exactly
+    P = np.empty((2, 2) + m.shape)
+    np.add(m, U, out=P[:, 0])
+    np.subtract(m, U, out=P[:, 1])
+    P /= math.sqrt(1.0 + mu * mu)
+    return P.reshape(N_EDGES, 3, n.shape[0])
+
+
 def _pyramids(n: np.ndarray, mu: float) -> np.ndarray:
     """Edges of the pyramids of unit rows ``n`` (k, 3) → (k, 3, 4), unit columns."""
-    t1, t2 = _tangents(n)
-    tang = np.stack((t1, -t1, t2, -t2), axis=2)  # (k, 3, 4)
-    return (-n[:, :, None] + mu * tang) / np.sqrt(1.0 + mu * mu)
+    return _pyramids_t(n, mu).transpose(2, 1, 0)
 
 
 def friction_pyramid(n, mu: float, n_edges: int = N_EDGES) -> np.ndarray:
@@ -210,27 +228,73 @@ def pyramid_matrix(normals, mu: float) -> np.ndarray:
     """
     mu = _scalar("mu", mu, positive=True)
     nn = _unit_normals("normals", _points("normals", normals))
-    return _block_diag(_pyramids(nn, mu))
+    return _block_diag_t(_pyramids_t(nn, mu))
+
+
+_BLOCK_DIAG_INDEX: dict[int, np.ndarray] = {}
+
+
+def _block_diag_index(k: int) -> np.ndarray:
+    """Flat indices, shape (4, 3, k), of the entries of the diagonal blocks of a (3k, 4k)
+    matrix in the layout of :func:`_pyramids_t` (cached per k)."""
+    idx = _BLOCK_DIAG_INDEX.get(k)
+    if idx is None:
+        c, r, kk = np.meshgrid(np.arange(N_EDGES), np.arange(3), np.arange(k), indexing="ij")
+        idx = (3 * kk + r) * (N_EDGES * k) + N_EDGES * kk + c
+        idx.setflags(write=False)
+        _BLOCK_DIAG_INDEX[k] = idx
+    return idx
+
+
+def _block_diag_t(P: np.ndarray) -> np.ndarray:
+    """(4, 3, k) blocks (layout of :func:`_pyramids_t`) → (3k, 4k) block-diagonal matrix
+    (one flat scatter, no Python loop)."""
+    k = P.shape[2]
+    B = np.zeros(3 * k * N_EDGES * k)
+    B[_block_diag_index(k)] = P
+    return B.reshape(3 * k, N_EDGES * k)
 
 
 def _block_diag(E: np.ndarray) -> np.ndarray:
     """(k, 3, 4) blocks → (3k, 4k) block-diagonal matrix (no Python loop)."""
-    k = E.shape[0]
-    B4 = np.zeros((k, 3, k, N_EDGES))
-    idx = np.arange(k)
-    B4[idx, :, idx, :] = E
-    return B4.reshape(3 * k, N_EDGES * k)
+    return _block_diag_t(E.transpose(2, 1, 0))
 
 
 # ----------------------------------------------------------------------------------------
 # grasp map
 # ----------------------------------------------------------------------------------------
-def _grasp_map(p: np.ndarray, p_o: np.ndarray, active: np.ndarray) -> np.ndarray:
+#: Skew entries (row, col) and the component of r they take, with sign: S v = r × v.
+_SKEW_RC = ((0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1))
+_SKEW_COMP = (2, 1, 2, 0, 1, 0)
+_SKEW_SIGN = (-1.0, 1.0, 1.0, -1.0, -1.0, 1.0)
+_GRASP_CACHE: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
+def _grasp_template(k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(G0, idx, comp, sign)`` for k contacts (cached): G with the identity blocks filled
+    (zero moment rows); the flat indices (k·6,) of the skew entries of ``skew(r_j)`` in
+    (j, ``_SKEW_RC``) order; the flat index into ``r`` (k, 3) each takes, and its sign."""
+    hit = _GRASP_CACHE.get(k)
+    if hit is None:
+        G0 = np.zeros((6, 3 * k))
+        G0[:3].reshape(3, k, 3)[:] = np.eye(3)[:, None, :]
+        idx = np.array([(3 + r) * 3 * k + 3 * j + c for j in range(k) for r, c in _SKEW_RC])
+        comp = np.array([3 * j + i for j in range(k) for i in _SKEW_COMP])
+        sign = np.tile(_SKEW_SIGN, k)
+        for arr in (G0, idx, comp, sign):
+            arr.setflags(write=False)
+        hit = _GRASP_CACHE[k] = (G0, idx, comp, sign)
+    return hit
+
+
+def _grasp_map(p: np.ndarray, p_o: np.ndarray, active: np.ndarray,
+               all_active: bool | None = None) -> np.ndarray:
     k = p.shape[0]
-    G = np.zeros((6, 3 * k))
-    G[:3].reshape(3, k, 3)[:] = np.eye(3)[:, None, :]
-    G[3:] = _skew_batch(p - p_o).transpose(1, 0, 2).reshape(3, 3 * k)
-    G[:, ~np.repeat(active, 3)] = 0.0
+    G0, idx, comp, sign = _grasp_template(k)
+    G = G0.copy()
+    G.put(idx, (p - p_o).take(comp) * sign)  # moment rows: skew(p_j − p_o)
+    if not (active.all() if all_active is None else all_active):
+        G[:, ~np.repeat(active, 3)] = 0.0
     return G
 
 
@@ -286,9 +350,10 @@ def rotation_error(R, R_des) -> np.ndarray:
     R = _array("R", R, (3, 3))
     R_des = _array("R_des", R_des, (3, 3))
     E = R @ R_des.T
-    v = 0.5 * np.array([E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1]])
-    c = min(1.0, max(-1.0, 0.5 * (E[0, 0] + E[1, 1] + E[2, 2] - 1.0)))
-    s = float(np.sqrt(v @ v))
+    (e00, e01, e02), (e10, e11, e12), (e20, e21, e22) = E.tolist()
+    v = 0.5 * np.array((e21 - e12, e02 - e20, e10 - e01))
+    c = min(1.0, max(-1.0, 0.5 * (e00 + e11 + e22 - 1.0)))
+    s = math.sqrt(v @ v)
     theta = float(np.arctan2(s, c))
     if c >= _LOG_NEAR_PI_COS:
         return v * (theta / s) if s > 0.0 else np.zeros(3)
@@ -405,7 +470,9 @@ class ImpedanceController:
         e_dot = _array("e_dot", e_dot, (6,))
         dt = _scalar("dt", dt)
         self._integral += e * dt
-        np.clip(self._integral, -self.integral_limit, self.integral_limit, out=self._integral)
+        lim = self.integral_limit
+        np.minimum(np.maximum(self._integral, -lim, out=self._integral), lim,
+                   out=self._integral)  # == np.clip(∫, −lim, lim)
         g = self.gains
         return g.B * e_dot + g.K * e + g.I * self._integral
 
@@ -479,6 +546,24 @@ class ForceQP:
         return self.G @ self.forces(lam)
 
 
+def _alpha_sqrt(alpha) -> tuple[float, float, float]:
+    """Validated QP weights ``alpha`` → ``(√α1, √α2, √α3)``."""
+    if type(alpha) is tuple and len(alpha) == 3:
+        a1, a2, a3 = alpha
+        if isinstance(a1, float) and isinstance(a2, float) and isinstance(a3, float):
+            # fast path (plain floats): same checks and (correctly rounded) square roots
+            if (math.isfinite(a1) and math.isfinite(a2) and math.isfinite(a3)
+                    and a1 >= 0.0 and a2 >= 0.0 and a3 >= 0.0
+                    and (a1 > 0.0 or a2 > 0.0 or a3 > 0.0)):
+                return math.sqrt(a1), math.sqrt(a2), math.sqrt(a3)
+            raise ValueError(f"alpha must be 3 finite weights >= 0, not all zero, got {alpha!r}")
+    a = np.asarray(alpha, dtype=float)
+    if a.shape != (3,) or not np.isfinite(a).all() or (a < 0.0).any() or not (a > 0.0).any():
+        raise ValueError(f"alpha must be 3 finite weights >= 0, not all zero, got {alpha!r}")
+    s1, s2, s3 = np.sqrt(a)
+    return s1, s2, s3
+
+
 def build_force_qp(
     p,
     n,
@@ -536,30 +621,32 @@ def build_force_qp(
     f_prev = _array("f_prev", fp, (3 * N_CONTACTS,))
     mu = _scalar("mu", mu, positive=True)
     f_min = _scalar("f_min", f_min)
-    a = np.asarray(alpha, dtype=float)
-    if a.shape != (3,) or not np.isfinite(a).all() or (a < 0.0).any() or not (a > 0.0).any():
-        raise ValueError(f"alpha must be 3 finite weights >= 0, not all zero, got {alpha!r}")
-    s1, s2, s3 = np.sqrt(a)
+    s1, s2, s3 = _alpha_sqrt(alpha)
 
-    E = _pyramids(nn, mu)  # (4, 3, 4)
-    E[~active] = 0.0
-    B = _block_diag(E)
-    G = _grasp_map(p, p_o, active)
+    P = _pyramids_t(nn, mu)  # (4 edges, 3, 4 contacts)
+    all_active = bool(active.all())
+    if not all_active:
+        P[:, :, ~active] = 0.0
+    B = _block_diag_t(P)
+    G = _grasp_map(p, p_o, active, all_active)
     f0 = (-f_min * nn * active[:, None]).reshape(3 * N_CONTACTS)
     GB = G @ B
 
     m12, m6 = 3 * N_CONTACTS, 6
     A = np.empty((2 * m12 + m6, N_EDGES * N_CONTACTS))
-    A[:m12] = s1 * B
-    A[m12 : 2 * m12] = s2 * B
-    A[2 * m12 :] = s3 * GB
+    np.multiply(s1, B, out=A[:m12])
+    np.multiply(s2, B, out=A[m12 : 2 * m12])
+    np.multiply(s3, GB, out=A[2 * m12 :])
     b = np.empty(2 * m12 + m6)
     b[:m12] = -s1 * f0
     b[m12 : 2 * m12] = s2 * (f_prev - f0)
     b[2 * m12 :] = s3 * (W_des - G @ f0)
 
     nl = N_EDGES * N_CONTACTS
-    ub = np.where(np.repeat(active, N_EDGES), np.inf, 0.0)
+    if all_active:
+        ub = np.full(nl, np.inf)
+    else:
+        ub = np.where(np.repeat(active, N_EDGES), np.inf, 0.0)
     qp = BoxQP(A=A, b=b, lb=np.zeros(nl), ub=ub)
     return ForceQP(qp=qp, B=B, f0=f0, G=G, W_des=W_des)
 

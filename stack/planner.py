@@ -15,6 +15,7 @@ Per control tick (2 ms) for the breaking finger ``I_b``:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,7 +50,9 @@ def _array(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
 
 
 def _bound(name: str, value) -> np.ndarray:
-    """A per-joint bound given as a scalar or shape (3,)."""
+    """A per-joint bound given as a scalar or shape (3,) (always a new array)."""
+    if isinstance(value, float) and math.isfinite(value):  # fast path: a plain float
+        return np.full(_N, value)
     arr = np.asarray(value, dtype=float)
     if arr.shape not in ((), (_N,)):
         raise ValueError(f"{name} must be a scalar or shape ({_N},), got {arr.shape}")
@@ -59,6 +62,8 @@ def _bound(name: str, value) -> np.ndarray:
 
 
 def _scalar(name: str, value) -> float:
+    if isinstance(value, float) and math.isfinite(value):  # fast path: a plain float
+        return float(value)
     arr = np.asarray(value, dtype=float)
     if arr.shape != ():
         raise ValueError(f"{name} must be a scalar, got shape {arr.shape}")
@@ -162,8 +167,10 @@ def build_gait_lp(c, a, qdot_prev, qdot_min, qdot_max, sigma) -> GaitLP:
 def _meets_plane(a: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> bool:
     """Whether ``{aᵀx = 0}`` meets the box ``[lb, ub]`` (interval arithmetic, as
     :meth:`LinearProgram.is_feasible`)."""
-    lo = np.minimum(a * lb, a * ub).sum()
-    hi = np.maximum(a * lb, a * ub).sum()
+    al = a * lb
+    au = a * ub
+    lo = np.minimum(al, au).sum()
+    hi = np.maximum(al, au).sum()
     return bool(lo <= 0.0 <= hi)
 
 
@@ -199,7 +206,7 @@ def velocity_force_torque(qdot_des, qdot_act, J, n, f_des, f_act, Kv, Kf) -> np.
     Kf = _array("Kf", Kf, (_N, _N))
     f_des = _scalar("f_des", f_des)
     f_act = _scalar("f_act", f_act)
-    norm = float(np.linalg.norm(n))
+    norm = math.sqrt(n.dot(n))  # == np.linalg.norm(n)
     if not norm > 0.0:
         raise ValueError("n must be a non-zero surface normal")
     press = -(n / norm) * (f_des - f_act)  # force on the object [N]

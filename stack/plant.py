@@ -20,7 +20,8 @@ from .model import DEFAULT_URDF, FINGERS, JOINT_NAMES, TIP_LINKS
 
 #: Fingertip sphere radius [m] (must equal urdf/hand4/generate.py's TIP_RADIUS).
 TIP_RADIUS = 0.010
-#: Reflected rotor inertia per joint [kg·m²] (urdf/hand4/generate.py's ARMATURE).
+#: Reflected rotor inertia per joint [kg·m²] (motor rotor × gear ratio²); set on the
+#: MuJoCo joints by the plant and mirrored in Pinocchio (``HandModel(armature=...)``).
 ARMATURE = 2e-5
 
 
@@ -130,6 +131,7 @@ class PlantConfig:
         urdf: The hand URDF.
         seed: Seed of the sensor-noise generator.
         torque_noise: Standard deviation of torque-sensor noise [N·m].
+        armature: Reflected rotor inertia per joint [kg·m²].
     """
 
     physics_dt: float = 0.0005
@@ -141,6 +143,7 @@ class PlantConfig:
     urdf: Path = DEFAULT_URDF
     seed: int = 0
     torque_noise: float = 0.0
+    armature: float = ARMATURE
 
     @property
     def substeps(self) -> int:
@@ -204,7 +207,7 @@ def build_scene(config: PlantConfig) -> mujoco.MjModel:
     a = config.actuator
     for name in JOINT_NAMES:
         j = spec.joint(name)
-        j.armature = ARMATURE
+        j.armature = config.armature
         act = spec.add_actuator(name=f"{name}_motor", target=name)
         act.trntype = mujoco.mjtTrn.mjTRN_JOINT
         act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE

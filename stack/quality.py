@@ -153,7 +153,7 @@ def finger_manipulability(q_k, q_min_k, q_max_k) -> float:
 # --------------------------------------------------------------------------------------
 
 
-def _plane_geometry(p_static: np.ndarray, p_free: np.ndarray):
+def _plane_geometry(p_static: np.ndarray, p_free: np.ndarray, axes: bool = True):
     """Plane frame of ``p_static`` and the edge functions of the projected free point.
 
     Plane coordinates: origin ``p1``, axes ``e1 = (p2 − p1)/‖p2 − p1‖`` and ``e2 = m × e1``
@@ -163,8 +163,9 @@ def _plane_geometry(p_static: np.ndarray, p_free: np.ndarray):
 
     Returns ``(a2, d, edges, e1, e2)``: ``a2`` = twice the triangle area ``A`` [m²]; ``d``
     the edge functions ``d_e(x)`` of the edges p1→p2, p2→p3, p3→p1 [m²]; ``edges`` those
-    edge vectors in plane coordinates [m]; ``e1, e2`` the in-plane axes (3,). Written with
-    scalar arithmetic: this runs every control tick and ``np.cross`` on 3-vectors is slow.
+    edge vectors in plane coordinates [m]; ``e1, e2`` the in-plane axes (3,) (``None`` when
+    ``axes`` is false: :func:`object_quality` does not need them). Written with scalar
+    arithmetic: this runs every control tick and ``np.cross`` on 3-vectors is slow.
     """
     (p1x, p1y, p1z), (p2x, p2y, p2z), (p3x, p3y, p3z) = p_static.tolist()
     fx, fy, fz = p_free.tolist()
@@ -196,6 +197,8 @@ def _plane_geometry(p_static: np.ndarray, p_free: np.ndarray):
         (w1 - lu) * x2 - w2 * (x1 - lu),  # cross2(p3 − p2, x − p2)
         -w1 * (x2 - w2) + w2 * (x1 - w1),  # cross2(p1 − p3, x − p3)
     )
+    if not axes:
+        return a2, d, edges, None, None
     e1 = np.array((ux, uy, uz)) / lu
     # m × e1 = (n × u) / (A l)
     e2 = np.array((ny * uz - nz * uy, nz * ux - nx * uz, nx * uy - ny * ux)) / (a2 * lu)
@@ -220,7 +223,12 @@ def object_quality(p_static, p_free) -> float:
     """
     p_static = _array("p_static", p_static, (3, 3))
     p_free = _array("p_free", p_free, (3,))
-    a2, d, _, _, _ = _plane_geometry(p_static, p_free)
+    return _object_quality(p_static, p_free)
+
+
+def _object_quality(p_static: np.ndarray, p_free: np.ndarray) -> float:
+    """:func:`object_quality` on already validated arrays."""
+    a2, d, _, _, _ = _plane_geometry(p_static, p_free, axes=False)
     return a2 + sum(-de for de in d if de < 0.0)
 
 
@@ -312,7 +320,7 @@ def grasp_quality(q, q_min, q_max, p, free, *, w1: float = W1_DEFAULT,
     free = _finger_index("free", free)
     p = _array("p", p, (N_FINGERS, 3))
     w1, w2 = _weights(w1, w2)
-    q_o = object_quality(np.delete(p, free, axis=0), p[free])
+    q_o = _object_quality(p[_OTHERS[free]], p[free])  # p validated: no re-check
     q_h = hand_manipulability(q, q_min, q_max)
     return GraspQuality(Q=w1 * q_o + w2 * q_h, Q_o=q_o, Q_h=q_h, free=free)
 
@@ -325,7 +333,7 @@ def quality(q, q_min, q_max, p, free, *, w1: float = W1_DEFAULT,
 
 def _weights(w1, w2) -> tuple[float, float]:
     w1, w2 = float(w1), float(w2)
-    if not (np.isfinite(w1) and np.isfinite(w2) and w1 > 0.0 and w2 > 0.0):
+    if not (math.isfinite(w1) and math.isfinite(w2) and w1 > 0.0 and w2 > 0.0):
         raise ValueError(f"weights must be finite and > 0 (eq. 3), got w1={w1}, w2={w2}")
     return w1, w2
 
@@ -386,18 +394,24 @@ def _joint_limit_weights(q, lo, hi, q_thres) -> np.ndarray:
     if q_thres is None:
         thres = Q_THRES_FRACTION * rng
     else:
-        thres = np.broadcast_to(np.asarray(q_thres, dtype=float), q.shape)
-        if not (np.isfinite(thres).all() and (thres >= 0.0).all() and (thres < 0.5 * rng).all()):
+        thres = np.asarray(q_thres, dtype=float)
+        if thres.shape != q.shape:
+            thres = np.broadcast_to(thres, q.shape)
+        # NaN and ±inf fail one of the two comparisons, so this is also the finiteness
+        # check
+        if not ((thres >= 0.0) & (thres < 0.5 * rng)).all():
             raise ValueError(
                 f"q_thres must satisfy 0 <= q_thres < (q_max - q_min)/2, got {thres}"
             )
     mid = 0.5 * (lo + hi)
     dev = q - mid
-    floor = _LIMIT_DISTANCE_FLOOR * rng
-    num = 0.5 * rng - thres  # = q̄ − q_min − q_thres = q_max − q̄ − q_thres  (> 0)
     c = np.ones_like(q)
     low = dev < -thres
     high = dev > thres
+    if not (low.any() or high.any()):
+        return c
+    floor = _LIMIT_DISTANCE_FLOOR * rng
+    num = 0.5 * rng - thres  # = q̄ − q_min − q_thres = q_max − q̄ − q_thres  (> 0)
     if low.any():
         c[low] = np.log(num[low] / np.maximum(q[low] - lo[low], floor[low])) + 1.0
     if high.any():
@@ -457,12 +471,21 @@ def remaining_quality(p, k) -> float:
 
 
 _OTHERS = np.array([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]])
+# transposed so that p.T[:, _OTHERS_T[i]] is the (3, 4) array of the i-th vertices
+_OTHERS_T = np.ascontiguousarray(_OTHERS.T)
 
 
 def _remaining_qualities(p: np.ndarray) -> np.ndarray:
-    """``remaining_quality(p, k)`` for k = 0..3 at once, shape (4,) [m²]."""
-    t = p[_OTHERS]  # (4, 3, 3): the triangle left by each finger
-    return np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+    """``remaining_quality(p, k)`` for k = 0..3 at once, shape (4,) [m²].
+
+    Explicit component arithmetic (the same operations, in the same order, as
+    ``np.linalg.norm(np.cross(b − a, c − a), axis=1)``, without their overhead)."""
+    t = p.T[:, _OTHERS_T]  # (3 xyz, 3 vertices, 4 triangles)
+    (ux, uy, uz), (wx, wy, wz) = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
+    cx = uy * wz - uz * wy
+    cy = uz * wx - ux * wz
+    cz = ux * wy - uy * wx
+    return np.sqrt(cx * cx + cy * cy + cz * cz)
 
 
 def _remaining_quality(p: np.ndarray, k: int) -> float:
@@ -502,9 +525,7 @@ def select_breaking_finger(q, q_min, q_max, p, w1: float = W1_DEFAULT,
     lo, hi = _limits(q_min, q_max, q.shape)
     p = _array("p", p, (N_FINGERS, 3))
     w1, w2 = _weights(w1, w2)
-    lo = np.broadcast_to(lo, q.shape)
-    hi = np.broadcast_to(hi, q.shape)
-    r = (q - 0.5 * (lo + hi)) / (hi - lo)
+    r = (q - 0.5 * (lo + hi)) / (hi - lo)  # (3,) limits broadcast over the fingers
     fm = -np.sum(r * r, axis=1)  # finger manipulability per finger
     rq = _remaining_qualities(p)
     return int(np.argmax(w1 * rq - w2 * fm))

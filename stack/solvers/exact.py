@@ -150,7 +150,7 @@ class ExactLP(LPSolver):
     """Gait LP (paper eq. 8) solved exactly by enumerating the vertices of box ∩ plane.
 
     ``min cᵀx  s.t.  lb ≤ x ≤ ub,  a_eqᵀx = b_eq`` with ``n ≤ 6`` variables (n = 3 in the
-    gait planner: the velocity command in the object frame, [m/s] or [rad/s]). The box is
+    gait planner: the joint velocities q̇ of the breaking finger [rad/s]). The box is
     bounded, so the optimum is attained at a vertex; ties between vertices are broken
     arbitrarily (the returned x may be any optimal vertex).
 
@@ -176,7 +176,7 @@ class ExactLP(LPSolver):
         n = problem.n
         if n > MAX_LP_VARIABLES:
             raise ProblemError(
-                f"ExactLP enumerates box edges and supports n <= {MAX_LP_VARIABLES}, got n = {n}"
+                f"ExactLP enumerates box edges: n <= {MAX_LP_VARIABLES}, got n = {n}"
             )
         c = problem.c.tolist()
         xs = _lp_optimum(

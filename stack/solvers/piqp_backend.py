@@ -12,9 +12,21 @@ scaling) but costs about as much as a ``setup``.
 
 Settings (see ``/work/shared/notes/measured-facts.md``, "Solvers"): PIQP's defaults are
 **not** accurate here: its relative duality-gap test is measured against a cost of ~2e4
-(α3 = 1000 in eq. 12) and leaves force errors of 1e-2 N in 44 % of ticks. Hence
-``eps_rel = eps_duality_gap_rel = 0`` and absolute tolerances ``1e-10`` (LP) and
-``eps_abs = 1e-8``, ``eps_duality_gap_abs = 1e-9`` (QP) — the constructor defaults.
+(α3 = 1000 in eq. 12) and leaves force errors of 1e-2 N in 44 % of ticks. Constructor
+defaults:
+
+- LP: ``eps_rel = eps_duality_gap_rel = 0``, ``eps_abs = eps_duality_gap_abs = 1e-10``.
+- QP: ``eps_rel = 0``, ``eps_abs = 1e-8``, ``eps_duality_gap_abs = 1e-10`` and a tiny
+  ``eps_duality_gap_rel = 1e-13`` (measured-facts: 1e-9 and 0). Numbers from 20 streams ×
+  1000 ticks (paper weights α = (0.01, 0.01, 1000)) against :mod:`.exact`: with a purely
+  absolute gap, 2-3 ticks hit ``max_iter`` at large forces (|f| ≈ 160 N, cost ~1e8, where
+  an absolute gap of 1e-10 is below rounding; x was already right); 1e-13 relative ends
+  them (≤ 27 iterations). Forces agree to ≤ 6e-5 N: with α1 = α2 = 0.01 the cost is flat
+  (curvature 0.02) in the force directions that do not change the wrench and H is
+  singular (rank 12 of 16), so an interior point's last 1e-12 of cost leaves ~1e-5 N in
+  f. A gap of 1e-9 absolute only (measured-facts) gave up to 4.4e-5 N on 6 streams.
+  ``preconditioner_reuse_on_update = True``.
+
 Settings are read when the solver is (re)built: after changing an attribute call
 :meth:`reset`.
 
@@ -204,8 +216,8 @@ class PiqpQP(_PiqpBackend, QPSolver):
         *,
         eps_abs: float = 1e-8,
         eps_rel: float = 0.0,
-        eps_duality_gap_abs: float = 1e-9,
-        eps_duality_gap_rel: float = 0.0,
+        eps_duality_gap_abs: float = 1e-10,
+        eps_duality_gap_rel: float = 1e-13,
         max_iter: int = 250,
         preconditioner_reuse_on_update: bool = True,
     ) -> None:

@@ -12,26 +12,40 @@ changes, after :meth:`reset`, and after any solve that did not end ``"solved"`` 
 iterate of a failed solve is a poor warm start).
 
 Settings (see ``/work/shared/notes/measured-facts.md``, "Solvers"): ProxQP's defaults are
-**not** accurate on these problems. Constructor defaults, all measured on 2000-tick
-streams of this project's problems against :mod:`.exact`:
+**not** accurate on these problems, and the measured-facts settings alone are not enough
+either. Constructor defaults, with numbers from streams of the generators in
+``tests/stack/solvers/test_exact.py`` (paper weights α = (0.01, 0.01, 1000)) against
+:mod:`.exact`:
 
-- ``eps_abs = 1e-9`` (LP) / ``1e-7`` (QP), ``eps_rel = 0``; for the LP also
+- ``eps_abs = 1e-9``, ``eps_rel = 0`` (LP and QP); for the LP also
   ``eps_primal_inf = eps_dual_inf = 0`` (otherwise PRIMAL_INFEASIBLE on feasible LPs,
-  13 % of ticks cold).
-- ``check_duality_gap = True`` with ``eps_duality_gap_abs = 1e-9`` (LP) / ``1e-6`` (QP,
-  cost ~1e4), ``eps_duality_gap_rel = 0``. ProxQP stops on the primal and dual residuals
-  only; a warm start can stop after 1-2 iterations on the wrong active set (x 1e-7 inside
-  a bound whose multiplier is non-zero). Without the gap test: LP objective errors up to
-  1e-3 (11 of 8000 ticks above 1e-8), QP forces off by up to 1.3e-4 N and QP objective
-  by 5e-5 relative. With it: LP ≤ 2e-9, forces ≤ 3e-6 N, objective ≤ 5e-9 relative, at
-  no cost in median time.
+  13 % of ticks cold). The measured-facts QP value 1e-7 is too loose for the forces: the
+  cost is flat (curvature α1 + α2 = 0.02) in the force directions that do not change the
+  wrench, and cold solves were off by up to 5e-2 N (7 of 20000), warm ones by 3e-4 N.
+- ``check_duality_gap = True``, ``eps_duality_gap_abs = 1e-9``, ``eps_duality_gap_rel =
+  0``. By default ProxQP stops on the primal and dual residuals only, and a warm start
+  can stop after 1-2 iterations on the wrong active set. Without the gap test (6 streams
+  × 2000 ticks): LP objective errors up to 1e-3 (33 of 12000 ticks above 1e-8, x off by
+  7e-4), QP forces off by 4e-2 N to 1.5 N (varies between identical runs, see below).
+- ``complementarity_tol = 1e-7`` (LP) / ``1e-6`` (QP): even with the gap test, warm starts
+  were accepted as PROXQP_SOLVED with wrong-sign box multipliers, e.g. z_i = +2.08
+  ("upper bound active") on a λ_i = 0 whose upper bound is +inf, force error 12 N; or
+  z_i = +3.2e-5 on a λ_i that should be 4e-4, force error 2.8e-4 N. ProxQP's gap only
+  sums the multipliers its active set flags, so they pass. Each solved result is checked
+  here: ``max_i |z_i| · min(distance of x_i to the bound z_i claims active, 1)`` must not
+  exceed ``complementarity_tol``; otherwise the solve counts as failed.
 - ``max_iter = max_iter_in = 50``. ``max_iter`` does not bound ProxQP's inner loop
   (``max_iter_in``, default 1500): one warm LP tick ran 3008 inner iterations (5 outer),
-  20 ms. Cold solves need ≤ 18 (LP) / ≤ 35 (QP) iterations on these problems.
-- ``retry_cold = True``: a warm start occasionally fails on a feasible problem
-  (PRIMAL_INFEASIBLE even with ``eps_primal_inf = 0``, or MAX_ITER) that a cold solve
-  converges on — about 1 tick in 2000-3000 for both problems — so a failed warm solve is
-  retried once on a fresh object (the returned ``iterations`` count both attempts).
+  20 ms. Cold solves need ≤ 19 (LP) / ≤ 44 (QP, eps_abs 1e-7) iterations here.
+- ``retry_cold = True``: a failed warm solve (PRIMAL_INFEASIBLE on a feasible LP even with
+  ``eps_primal_inf = 0``, MAX_ITER, or the complementarity check) is retried once on a
+  fresh object; ``iterations`` counts both attempts. LP: 8 of 12000 ticks; QP: 63 of
+  20000. With all of the above: LP objective ≤ 2e-9, x ≤ 1.1e-8; QP forces ≤ 1e-7 N,
+  objective ≤ 2e-11 relative, no failures warm or cold in 20 streams × 1000 ticks.
+
+ProxQP 0.8.0 warm-started streams are not bitwise reproducible between processes (same
+data, same settings: different iterates and iteration counts; cold solves and PIQP are
+reproducible), so rare failures move from tick to tick between runs.
 
 Settings are read when the ``QP`` object is (re)built: after changing an attribute call
 :meth:`reset`.
@@ -70,6 +84,20 @@ _STATUS = {
 }
 
 
+def _box_complementarity(
+    x: np.ndarray, z: np.ndarray, lb: np.ndarray, ub: np.ndarray
+) -> float:
+    """Largest ``|z_i| · min(distance to the bound z_i declares active, 1)``.
+
+    ProxQP's box multiplier ``z_i`` is > 0 for an active upper bound and < 0 for an active
+    lower bound. A multiplier on a bound that x is far from is a wrong active set; the
+    distance is capped at 1 (units of x) so that infinite bounds stay finite.
+    """
+    up = np.maximum(z, 0.0) * np.minimum(ub - x, 1.0)
+    lo = np.maximum(-z, 0.0) * np.minimum(x - lb, 1.0)
+    return float(max(up.max(initial=0.0), lo.max(initial=0.0)))
+
+
 class _ProxsuiteBackend:
     """Shared life cycle of the persistent ``proxqp.dense.QP`` object."""
 
@@ -86,6 +114,7 @@ class _ProxsuiteBackend:
     max_iter_in: int
     update_preconditioner: bool
     retry_cold: bool
+    complementarity_tol: float
     infinity: float
 
     def _init_settings(
@@ -101,6 +130,7 @@ class _ProxsuiteBackend:
         max_iter_in: int,
         update_preconditioner: bool,
         retry_cold: bool,
+        complementarity_tol: float,
         infinity: float,
     ) -> None:
         for key, value in (
@@ -108,6 +138,7 @@ class _ProxsuiteBackend:
             ("eps_primal_inf", eps_primal_inf), ("eps_dual_inf", eps_dual_inf),
             ("eps_duality_gap_abs", eps_duality_gap_abs),
             ("eps_duality_gap_rel", eps_duality_gap_rel),
+            ("complementarity_tol", complementarity_tol),
         ):
             if not value >= 0.0:
                 raise ValueError(f"{key} must be >= 0, got {value!r}")
@@ -127,6 +158,7 @@ class _ProxsuiteBackend:
         self.max_iter_in = int(max_iter_in)
         self.update_preconditioner = bool(update_preconditioner)
         self.retry_cold = bool(retry_cold)
+        self.complementarity_tol = float(complementarity_tol)
         self.infinity = float(infinity)
         self._qp: proxqp.dense.QP | None = None
         self._dims: tuple[int, int] = (0, 0)
@@ -176,9 +208,18 @@ class _ProxsuiteBackend:
         info = res.info
         status = _STATUS.get(info.status, "error")
         x = res.x.copy()  # a view into the solver's workspace: overwritten next solve
+        msg = "" if status == "solved" else str(info.status)
+        if status == "solved":
+            comp = _box_complementarity(x, res.z[-n:], l_box, u_box)
+            if comp > self.complementarity_tol:
+                status = "error"
+                msg = (
+                    f"PROXQP_SOLVED but box complementarity {comp:.3g} > "
+                    f"complementarity_tol {self.complementarity_tol:.3g}"
+                )
         if status != "solved":
             self._qp = None  # do not warm start from a failed iterate
-        return status, x, int(info.iter), "" if status == "solved" else str(info.status)
+        return status, x, int(info.iter), msg
 
     def _run(self, n, n_eq, H, g, A, b, l_box, u_box, feasible=None):
         """Warm solve, then (``retry_cold``) one cold retry on a fresh ``QP`` if it failed.
@@ -217,6 +258,8 @@ class ProxsuiteLP(_ProxsuiteBackend, LPSolver):
         update_preconditioner: Recompute the Ruiz equilibration on every ``update``
             (default False: reuse the one from ``init``).
         retry_cold: After a failed warm-started solve, retry once on a fresh object.
+        complementarity_tol: Largest accepted box complementarity of a PROXQP_SOLVED
+            result (units of cᵀx); above it the solve counts as failed (see module doc).
         infinity: Magnitude bounds are clipped to (LP bounds are finite anyway).
     """
 
@@ -234,12 +277,13 @@ class ProxsuiteLP(_ProxsuiteBackend, LPSolver):
         max_iter_in: int = 50,
         update_preconditioner: bool = False,
         retry_cold: bool = True,
+        complementarity_tol: float = 1e-7,
         infinity: float = 1e20,
     ) -> None:
         self._init_settings(
             eps_abs, eps_rel, eps_primal_inf, eps_dual_inf, check_duality_gap,
             eps_duality_gap_abs, eps_duality_gap_rel, max_iter, max_iter_in,
-            update_preconditioner, retry_cold, infinity,
+            update_preconditioner, retry_cold, complementarity_tol, infinity,
         )
         self._b = np.zeros(1)
 
@@ -284,35 +328,39 @@ class ProxsuiteQP(_ProxsuiteBackend, QPSolver):
         check_duality_gap: Also require the duality gap below ``eps_duality_gap_abs``
             (needed for accurate forces, see module doc).
         eps_duality_gap_abs: Absolute duality-gap tolerance (units of the cost, which is
-            ~1e4 for the force QP with α3 = 1000).
+            ~1e2-1e4 for the force QP with α3 = 1000).
         eps_duality_gap_rel: Relative duality-gap tolerance (0: purely absolute).
         max_iter: Outer iteration bound per solve attempt.
         max_iter_in: Inner iteration bound per outer iteration.
         update_preconditioner: Recompute the Ruiz equilibration on every ``update``.
         retry_cold: After a failed warm-started solve, retry once on a fresh object.
+        complementarity_tol: Largest accepted box complementarity of a PROXQP_SOLVED
+            result (units of the cost); above it the solve counts as failed (see module
+            doc).
         infinity: Magnitude bounds are clipped to (``+inf`` upper bounds become this).
     """
 
     def __init__(
         self,
         *,
-        eps_abs: float = 1e-7,
+        eps_abs: float = 1e-9,
         eps_rel: float = 0.0,
         eps_primal_inf: float = 1e-4,
         eps_dual_inf: float = 1e-4,
         check_duality_gap: bool = True,
-        eps_duality_gap_abs: float = 1e-6,
+        eps_duality_gap_abs: float = 1e-9,
         eps_duality_gap_rel: float = 0.0,
         max_iter: int = 50,
         max_iter_in: int = 50,
         update_preconditioner: bool = False,
         retry_cold: bool = True,
+        complementarity_tol: float = 1e-6,
         infinity: float = 1e20,
     ) -> None:
         self._init_settings(
             eps_abs, eps_rel, eps_primal_inf, eps_dual_inf, check_duality_gap,
             eps_duality_gap_abs, eps_duality_gap_rel, max_iter, max_iter_in,
-            update_preconditioner, retry_cold, infinity,
+            update_preconditioner, retry_cold, complementarity_tol, infinity,
         )
 
     def solve(self, problem: BoxQP) -> Solution:

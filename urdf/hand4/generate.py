@@ -30,8 +30,8 @@ LIMITS_DEG = {"j1": (-10.0, 135.0), "j2": (-45.0, 45.0), "j3": (-10.0, 170.0)}
 EFFORT, VELOCITY = 1.0, 1.0
 #: Viscous joint damping [N·m·s/rad] (MuJoCo takes it from the URDF).
 DAMPING = 0.005
-#: Reflected rotor inertia [kg·m²], written into the MuJoCo block; Pinocchio mirrors it.
-ARMATURE = 2e-5
+#: Reflected rotor inertia [kg·m²] (documentation only: the plant sets it, Pinocchio mirrors it).
+ARMATURE = 2e-5  # not written into the URDF: see stack/plant.py
 
 HERE = Path(__file__).resolve().parent
 OUTPUT = HERE / "hand4.urdf"
