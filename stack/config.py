@@ -34,8 +34,12 @@ class QualityConfig:
     """Grasp quality and gait trigger (Sec. 3).
 
     Attributes:
-        w1: Weight of the object grasp quality Q_o in Q (eq. 3) [1/m²].
-        w2: Weight of the hand manipulability Q_h in Q (eq. 3) [1].
+        w1: Weight of the object grasp quality Q_o in Q (eq. 3) [1/m²] (paper: 0.99).
+        w2: Weight of the hand manipulability Q_h in Q (eq. 3) [1] (paper: 0.01; ours
+            0.04: Q_o scales with the object's size², and with the paper's ratio the
+            gaits of our hand around a 4 cm cylinder relocate a finger by only ≈ 13°,
+            less than the object turns in a gait cycle, so the joints drift to their
+            limits; see the reproduction issue's note).
         delta_q: Gait trigger δ_Q: a gait starts when Q < δ_Q with all fingers holding [1].
             ``None`` (default) uses ``Q_ref − delta_q_drop`` instead.
         delta_q_drop: With ``delta_q = None``: δ_Q = Q_ref − delta_q_drop, where Q_ref is
@@ -47,7 +51,7 @@ class QualityConfig:
     """
 
     w1: float = 0.99
-    w2: float = 0.01
+    w2: float = 0.04
     delta_q: float | None = None
     delta_q_drop: float = 0.0004
     min_hold_time: float = 0.3
@@ -89,7 +93,7 @@ class GaitConfig:
     q_thres_fraction: float = 0.25
     kv: tuple[float, float, float] = (0.1, 0.1, 0.1)
     kf: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    f_des: float = 0.5
+    f_des: float = 0.3
     min_duration: float = 0.2
     max_duration: float = 3.0
     termination: str = "planned"
@@ -123,7 +127,7 @@ class ForceConfig:
     alpha1: float = 0.01
     alpha2: float = 0.01
     alpha3: float = 1000.0
-    mu: float = 0.5
+    mu: float = 0.7
     f_min: float = 1.0
     contact_threshold: float = 0.05
 

@@ -149,6 +149,33 @@ class Diagnostics:
     times: dict = field(default_factory=dict)
     gait_event: str = ""
 
+    def to_vector(self) -> np.ndarray:
+        """Flat float64 vector in the :data:`DIAG_FIELDS` layout."""
+        d = self.desired
+        t = self.times
+        parts = [
+            self.mode, self.breaking, self.Q, self.Q_o, self.Q_h, self.qdot_rate, self.qdot_des,
+            self.lp_status in ("", "solved"), self.qp_status in ("", "solved"), self.lp_repaired,
+            GAIT_EVENTS[self.gait_event], d is not None, self.pose_error,
+            d.position if d is not None else np.full(3, np.nan), d.yaw if d is not None else np.nan,
+            self.forces, self.in_contact, t.get("kinematics", 0.0), t.get("quality", 0.0),
+            t.get("lp", 0.0), t.get("qp", 0.0), t.get("total", 0.0),
+        ]
+        return np.hstack([np.asarray(x, dtype=float).ravel() for x in parts])
+
+
+#: Layout of :meth:`Diagnostics.to_vector`: (name, length). This is what telemetry carries
+#: and what :class:`stack.experiment.Recorder` stores per tick.
+DIAG_FIELDS: tuple[tuple[str, int], ...] = (
+    ("mode", 1), ("breaking", 1), ("Q", 1), ("Q_o", 1), ("Q_h", 1), ("qdot_rate", 1),
+    ("qdot_des", 3), ("lp_ok", 1), ("qp_ok", 1), ("lp_repaired", 1), ("gait_event", 1),
+    ("manipulating", 1), ("pose_error", 6), ("des_pos", 3), ("des_yaw", 1), ("forces", 12),
+    ("in_contact", 4), ("t_kinematics", 1), ("t_quality", 1), ("t_lp", 1), ("t_qp", 1), ("tick_s", 1),
+)
+DIAG_SIZE = sum(n for _, n in DIAG_FIELDS)
+#: gait_event codes in :data:`DIAG_FIELDS`.
+GAIT_EVENTS = {"": 0, "start": 1, "end": 2, "abort": 3}
+
 
 @dataclass
 class _Contacts:

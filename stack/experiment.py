@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .config import ControllerConfig, config_from_dict
-from .controller import DualStageController, Mode, quat_to_matrix
-from .messages import TorqueCommand
+from .controller import DIAG_FIELDS, DIAG_SIZE, GAIT_EVENTS, DualStageController, Mode, quat_to_matrix
+from .messages import Observation
 from .model import HandModel
 from .plant import ARMATURE, ActuatorSpec, ContactSpec, Disturbance, ObjectSpec, Plant, PlantConfig
 
@@ -92,95 +92,150 @@ def _yaw(R: np.ndarray) -> float:
     return math.atan2(R[1, 0], R[0, 0])
 
 
-def run_experiment(spec: ExperimentSpec, progress=None) -> RunResult:
-    """Run one closed-loop experiment in process (plant + controller in lockstep)."""
-    cc = spec.controller
-    true_mass = spec.object.mass
-    cc = config_from_dict({"impedance": {"mass_estimate": true_mass * (1.0 + spec.mass_error)}}, base=cc)
+def controller_config(spec: ExperimentSpec) -> ControllerConfig:
+    """The controller configuration of a run: ``spec.controller`` with the mass belief
+    set from the true mass and ``spec.mass_error``."""
+    return config_from_dict(
+        {"impedance": {"mass_estimate": spec.object.mass * (1.0 + spec.mass_error)}}, base=spec.controller)
+
+
+def plant_config(spec: ExperimentSpec) -> PlantConfig:
+    """The plant configuration of a run."""
     dist = Disturbance(
         force=(spec.disturbance_n, 0.0, 0.0), start=spec.disturbance_at,
         duration=spec.disturbance_duration if spec.disturbance_n > 0 else 0.0)
-    pc = PlantConfig(physics_dt=spec.physics_dt, control_dt=cc.control_dt, object=spec.object,
-                     disturbance=dist, seed=spec.seed, contact=spec.contact, armature=spec.armature,
-                     actuator=spec.actuator)
-    plant = Plant(pc)
-    model = HandModel(pc.urdf, armature=spec.armature)
-    ctrl = DualStageController(cc, model)
-    z_c = spec.object.half_height
+    return PlantConfig(physics_dt=spec.physics_dt, control_dt=spec.controller.control_dt, object=spec.object,
+                       disturbance=dist, seed=spec.seed, contact=spec.contact, armature=spec.armature,
+                       actuator=spec.actuator)
+
+
+def start_configuration(spec: ExperimentSpec, model: HandModel) -> np.ndarray:
+    """Open hand around the object: tip centres ``open_radius`` from its axis at its
+    centre's height (joint angles (12,) [rad])."""
     az = np.array([0.0, 0.5, 1.0, 1.5]) * math.pi
     targets = np.stack([spec.open_radius * np.cos(az) + spec.object.xy[0],
-                        spec.open_radius * np.sin(az) + spec.object.xy[1], np.full(4, z_c)], axis=1)
-    q0 = initial_configuration(model, targets)
-    obs = plant.reset(q0)
-    n = int(round(spec.duration / cc.control_dt))
-    rec = {k: [] for k in ("t", "mode", "breaking", "Q", "Q_o", "Q_h", "qdot_rate", "tick_s",
-                           "lp_ok", "qp_ok")}
-    arr = {k: np.full((n, d), np.nan) for k, d in (
-        ("object_pos", 3), ("object_yaw", 1), ("des_pos", 3), ("des_yaw", 1), ("pose_error", 6),
-        ("q", 12), ("qdot", 12), ("qdot_des", 3), ("normal_force", 4), ("forces", 12), ("tau", 12))}
-    yaw_prev, yaw_unwrapped = None, 0.0
-    t_manip0 = None
-    for i in range(n):
+                        spec.open_radius * np.sin(az) + spec.object.xy[1],
+                        np.full(4, spec.object.half_height)], axis=1)
+    return initial_configuration(model, targets)
+
+
+def n_ticks(spec: ExperimentSpec) -> int:
+    return int(round(spec.duration / spec.controller.control_dt))
+
+
+class Recorder:
+    """Per-tick time series of a run, from the observation, the command and the
+    controller's diagnostics vector (:data:`stack.controller.DIAG_FIELDS`) alone, so the
+    same recorder serves the in-process run and runs over a transport."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self.i = 0
+        self.t = np.full(n, np.nan)
+        self.object_pos = np.full((n, 3), np.nan)
+        self.object_yaw = np.full(n, np.nan)
+        self.q = np.full((n, 12), np.nan)
+        self.qdot = np.full((n, 12), np.nan)
+        self.normal_force = np.full((n, 4), np.nan)
+        self.tau = np.full((n, 12), np.nan)
+        self.diag = np.full((n, DIAG_SIZE), np.nan)
+        self._yaw_prev: float | None = None
+        self._yaw = 0.0
+
+    @property
+    def rotation(self) -> float:
+        """Unwrapped object rotation about z so far [rad]."""
+        return self._yaw
+
+    def record(self, obs: Observation, tau: np.ndarray, diag_vector: np.ndarray) -> None:
+        i = self.i
+        if i >= self.n:
+            raise IndexError(f"recorder is full ({self.n} ticks)")
+        yaw = _yaw(quat_to_matrix(*obs.object_quat))
+        if self._yaw_prev is not None:
+            self._yaw += (yaw - self._yaw_prev + math.pi) % (2 * math.pi) - math.pi
+        self._yaw_prev = yaw
+        self.t[i] = obs.t
+        self.object_pos[i] = obs.object_pos
+        self.object_yaw[i] = self._yaw
+        self.q[i] = obs.q
+        self.qdot[i] = obs.qdot
+        self.normal_force[i] = obs.tactile.normal_force
+        self.tau[i] = tau
+        self.diag[i] = diag_vector
+        self.i += 1
+
+    def series(self) -> dict:
+        n = self.i
+        out = {"t": self.t[:n], "object_pos": self.object_pos[:n], "object_yaw": self.object_yaw[:n],
+               "q": self.q[:n], "qdot": self.qdot[:n], "normal_force": self.normal_force[:n],
+               "tau": self.tau[:n]}
+        col = 0
+        for name, width in DIAG_FIELDS:
+            v = self.diag[:n, col:col + width]
+            out[name] = v[:, 0] if width == 1 else v
+            col += width
+        for name in ("mode", "breaking", "gait_event"):
+            out[name] = out[name].astype(int)
+        for name in ("lp_ok", "qp_ok", "lp_repaired", "manipulating"):
+            out[name] = out[name].astype(bool)
+        return out
+
+
+def run_experiment(spec: ExperimentSpec, progress=None) -> RunResult:
+    """Run one closed-loop experiment in process (plant + controller in lockstep)."""
+    cc = controller_config(spec)
+    plant = Plant(plant_config(spec))
+    model = HandModel(plant.config.urdf, armature=spec.armature)
+    ctrl = DualStageController(cc, model)
+    obs = plant.reset(start_configuration(spec, model))
+    rec = Recorder(n_ticks(spec))
+    for _ in range(rec.n):
         cmd, diag = ctrl.step(obs)
-        rec["t"].append(obs.t)
-        rec["mode"].append(int(diag.mode))
-        rec["breaking"].append(diag.breaking)
-        rec["Q"].append(diag.Q)
-        rec["Q_o"].append(diag.Q_o)
-        rec["Q_h"].append(diag.Q_h)
-        rec["qdot_rate"].append(diag.qdot_rate)
-        rec["tick_s"].append(diag.times["total"])
-        rec["lp_ok"].append(diag.lp_status in ("", "solved", "off-surface"))
-        rec["qp_ok"].append(diag.qp_status in ("", "solved"))
-        R = quat_to_matrix(*obs.object_quat)
-        yaw = _yaw(R)
-        if yaw_prev is not None:
-            yaw_unwrapped += (yaw - yaw_prev + math.pi) % (2 * math.pi) - math.pi
-        yaw_prev = yaw
-        arr["object_pos"][i] = obs.object_pos
-        arr["object_yaw"][i] = yaw_unwrapped
-        if diag.desired is not None:
-            if t_manip0 is None:
-                t_manip0 = obs.t
-            arr["des_pos"][i] = diag.desired.position
-            arr["des_yaw"][i] = diag.desired.yaw
-            arr["pose_error"][i] = diag.pose_error
-        arr["q"][i] = obs.q
-        arr["qdot"][i] = obs.qdot
-        arr["qdot_des"][i] = diag.qdot_des
-        arr["normal_force"][i] = obs.tactile.normal_force
-        arr["forces"][i] = diag.forces
-        arr["tau"][i] = cmd.tau
+        rec.record(obs, cmd.tau, diag.to_vector())
         obs = plant.step(cmd)
         if progress is not None:
-            progress(obs.t, yaw_unwrapped, ctrl.counters["gaits"])
-    series = {k: np.asarray(v) for k, v in rec.items()}
-    series.update({k: (v[:, 0] if v.shape[1] == 1 else v) for k, v in arr.items()})
-    summary = summarize(spec, cc, series, ctrl, t_manip0)
-    return RunResult(summary, series)
+            progress(obs.t, rec.rotation, ctrl.counters["gaits"])
+    series = rec.series()
+    return RunResult(summarize(spec, series), series)
 
 
-def summarize(spec: ExperimentSpec, cc: ControllerConfig, s: dict, ctrl: DualStageController,
-              t_manip0: float | None) -> dict:
+def _gaits(s: dict) -> list[tuple[int, int, int]]:
+    """(start index, end index, event code at the end) of every gait in the series."""
+    ev = s["gait_event"]
+    out = []
+    start = None
+    for i in np.flatnonzero(ev):
+        if ev[i] == GAIT_EVENTS["start"]:
+            start = i
+        elif start is not None:
+            out.append((start, i, int(ev[i])))
+            start = None
+    return out
+
+
+def summarize(spec: ExperimentSpec, s: dict) -> dict:
+    """The run summary (issue #4 fields, SI units) from the recorded series."""
+    cc = controller_config(spec)
     t = s["t"]
     mode = s["mode"]
     tick_us = s["tick_s"] * 1e6
-    if t_manip0 is None:
-        settle = float("nan")
-        after = np.zeros_like(t, bool)
-    else:
+    manip = s["manipulating"]
+    if manip.any():
+        t_manip0 = float(t[np.argmax(manip)])
         settle = t_manip0 + cc.task.lift_time + 0.5
         after = t >= settle
+    else:
+        t_manip0 = settle = float("nan")
+        after = np.zeros_like(t, bool)
     err = s["pose_error"]
     pos_err = np.linalg.norm(err[:, :3], axis=1)
     ori_err = np.linalg.norm(err[:, 3:], axis=1)
     z0 = spec.object.half_height
     fell = bool((s["object_pos"][:, 2] < z0 - 0.02).any())
-    manip = mode != int(Mode.APPROACH)
     lost = (mode == int(Mode.LOST)) & manip
     # dropped: fell, or fewer than 3 fingers held it for more than 0.1 s
-    lost_long = False
-    run = 0
+    run, lost_long = 0, False
     for flag in lost:
         run = run + 1 if flag else 0
         if run * cc.control_dt > 0.1:
@@ -188,8 +243,11 @@ def summarize(spec: ExperimentSpec, cc: ControllerConfig, s: dict, ctrl: DualSta
             break
     gait_ticks = mode == int(Mode.GAIT)
     qd = s["qdot_rate"][gait_ticks]
-    ended = [g for g in ctrl.gait_log if g["kind"] == "end" and math.isfinite(g["Q_end"])]
-    gains = [g["Q_end"] - g["Q_start"] for g in ended]
+    gaits = _gaits(s)
+    gains = [s["Q"][e] - s["Q"][b] for b, e, code in gaits
+             if code == GAIT_EVENTS["end"] and np.isfinite(s["Q"][e]) and np.isfinite(s["Q"][b])]
+    mode_names = {int(m): m.name.lower() for m in Mode}
+    pct = lambda a, q: float(np.percentile(a, q)) if a.size else float("nan")  # noqa: E731
     return {
         "object": spec.object.shape,
         "object_spec": dataclasses.asdict(spec.object),
@@ -204,16 +262,17 @@ def summarize(spec: ExperimentSpec, cc: ControllerConfig, s: dict, ctrl: DualSta
         "max_orientation_error_rad": float(ori_err[after].max()) if after.any() else float("nan"),
         "rms_position_error_m": float(np.sqrt((pos_err[after] ** 2).mean())) if after.any() else float("nan"),
         "dropped": fell or lost_long,
-        "gait_count": int(ctrl.counters["gaits"]),
-        "gait_aborts": int(ctrl.counters["gait_aborts"]),
+        "time_in_mode_s": {mode_names[m]: float((mode == m).sum() * cc.control_dt) for m in mode_names},
+        "gait_count": int((s["gait_event"] == GAIT_EVENTS["start"]).sum()),
+        "gait_aborts": sum(code == GAIT_EVENTS["abort"] for _, _, code in gaits),
         "qdot_positive_fraction": float((qd > 0).mean()) if qd.size else float("nan"),
         "quality_gain_mean": float(np.mean(gains)) if gains else float("nan"),
         "quality_gain_positive_fraction": float(np.mean(np.array(gains) > 0)) if gains else float("nan"),
-        "lp_failures": int(ctrl.counters["lp_fail"]),
-        "qp_failures": int(ctrl.counters["qp_fail"]),
-        "lp_repaired": int(ctrl.counters["lp_repaired"]),
-        "tick_us": {"p50": float(np.percentile(tick_us, 50)), "p99": float(np.percentile(tick_us, 99)),
-                    "max": float(tick_us.max())},
+        "lp_failures": int((~s["lp_ok"]).sum()),
+        "qp_failures": int((~s["qp_ok"]).sum()),
+        "lp_repaired": int(s["lp_repaired"].sum()),
+        "tick_us": {"p50": pct(tick_us, 50), "p99": pct(tick_us, 99), "max": float(tick_us.max())},
+        "stage_us_p50": {k: pct(s[f"t_{k}"] * 1e6, 50) for k in ("kinematics", "quality", "lp", "qp")},
         "mass_error": spec.mass_error,
         "disturbance_n": spec.disturbance_n,
         "seed": spec.seed,

@@ -86,7 +86,7 @@ class ActuatorSpec:
     ki: float = 50.0
     kd: float = 0.0
     back_emf: float = 0.02
-    effort: float = 1.0
+    effort: float = 2.0
 
 
 @dataclass(frozen=True)

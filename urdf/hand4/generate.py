@@ -11,9 +11,12 @@ import math
 from pathlib import Path
 
 #: Finger placement: bases on a circle of this radius around the palm's z axis [m].
-BASE_RADIUS = 0.134
+BASE_RADIUS = 0.0435
 #: Height of the finger bases (and of the palm's underside) above the table [m].
-BASE_HEIGHT = 0.144
+BASE_HEIGHT = 0.180
+#: Pitch of the J1 frame [rad]: at q = 0 the finger points radially outward,
+#: horizontally; positive J1 swings it down, positive J3 curls the distal link inward.
+J1_ZERO_PITCH = -0.5 * math.pi
 #: Azimuth of each finger base [rad]; finger k's local x axis points radially outward.
 FINGER_AZIMUTHS = (0.0, 0.5 * math.pi, math.pi, 1.5 * math.pi)
 #: Proximal (J1 → J3) and distal (J3 → fingertip centre) link lengths [m].
@@ -27,7 +30,7 @@ ABD_MASS, PROXIMAL_MASS, DISTAL_MASS, TIP_MASS, PALM_MASS = 0.010, 0.040, 0.020,
 #: Joint limits from the paper (Fig. 4) [deg]: J1 flexion, J2 abduction, J3 flexion.
 LIMITS_DEG = {"j1": (-10.0, 135.0), "j2": (-45.0, 45.0), "j3": (-10.0, 170.0)}
 #: Effort [N·m] and velocity [rad/s] limits (velocity ±1 rad/s as in the paper's planner).
-EFFORT, VELOCITY = 1.0, 1.0
+EFFORT, VELOCITY = 2.0, 1.0
 #: Viscous joint damping [N·m·s/rad] (MuJoCo takes it from the URDF).
 DAMPING = 0.005
 #: Reflected rotor inertia [kg·m²] (documentation only: the plant sets it, Pinocchio mirrors it).
@@ -87,7 +90,7 @@ def finger(k: int, azimuth: float) -> str:
     out.append(_joint(f"{f}_j2", "palm", f"{f}_abd", (x, y, BASE_HEIGHT), (0, 0, azimuth), (1, 0, 0)))
     out.append(f'  <link name="{f}_abd">\n' + _inertial(ABD_MASS, 0.0, 1e-6, 1e-6) + "  </link>\n")
     # J1 (proximal flexion) at the same point: axis = tangential y; positive curls inward.
-    out.append(_joint(f"{f}_j1", f"{f}_abd", f"{f}_proximal", (0, 0, 0), (0, 0, 0), (0, 1, 0)))
+    out.append(_joint(f"{f}_j1", f"{f}_abd", f"{f}_proximal", (0, 0, 0), (0, J1_ZERO_PITCH, 0), (0, 1, 0)))
     ixx, izz = _rod(PROXIMAL_MASS, PROXIMAL_LENGTH, LINK_RADIUS)
     out.append(
         f'  <link name="{f}_proximal">\n'

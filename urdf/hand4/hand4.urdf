@@ -6,25 +6,25 @@
   </mujoco>
   <link name="palm">
     <inertial>
-      <origin xyz="0 0 0.161" rpy="0 0 0"/>
+      <origin xyz="0 0 0.197" rpy="0 0 0"/>
       <mass value="0.3"/>
       <inertia ixx="1e-3" ixy="0" ixz="0" iyy="1e-3" iyz="0" izz="2e-3"/>
     </inertial>
     <visual>
-      <origin xyz="0 0 0.161" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.154" length="0.01"/></geometry>
+      <origin xyz="0 0 0.197" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.0635" length="0.01"/></geometry>
     </visual>
     <collision>
-      <origin xyz="0 0 0.161" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.154" length="0.01"/></geometry>
+      <origin xyz="0 0 0.197" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.0635" length="0.01"/></geometry>
     </collision>
   </link>
   <joint name="f0_j2" type="revolute">
     <parent link="palm"/>
     <child link="f0_abd"/>
-    <origin xyz="0.134 0 0.144" rpy="0 0 0"/>
+    <origin xyz="0.0435 0 0.18" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-0.785398163" upper="0.785398163" effort="1" velocity="1"/>
+    <limit lower="-0.785398163" upper="0.785398163" effort="2" velocity="1"/>
     <dynamics damping="0.005" friction="0"/>
   </joint>
   <link name="f0_abd">
@@ -37,9 +37,9 @@
   <joint name="f0_j1" type="revolute">
     <parent link="f0_abd"/>
     <child link="f0_proximal"/>
-    <origin xyz="0 0 0" rpy="0 0 0"/>
+    <origin xyz="0 0 0" rpy="0 -1.57079633 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-0.174532925" upper="2.35619449" effort="1" velocity="1"/>
+    <limit lower="-0.174532925" upper="2.35619449" effort="2" velocity="1"/>
     <dynamics damping="0.005" friction="0"/>
   </joint>
   <link name="f0_proximal">
@@ -62,7 +62,7 @@
     <child link="f0_distal"/>
     <origin xyz="0 0 -0.1" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-0.174532925" upper="2.96705973" effort="1" velocity="1"/>
+    <limit lower="-0.174532925" upper="2.96705973" effort="2" velocity="1"/>
     <dynamics damping="0.005" friction="0"/>
   </joint>
   <link name="f0_distal">
@@ -101,9 +101,9 @@
   <joint name="f1_j2" type="revolute">
     <parent link="palm"/>
     <child link="f1_abd"/>
-    <origin xyz="8.20513355e-18 0.134 0.144" rpy="0 0 1.57079633"/>
+    <origin xyz="2.66360679e-18 0.0435 0.18" rpy="0 0 1.57079633"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-0.785398163" upper="0.785398163" effort="1" velocity="1"/>
+    <limit lower="-0.785398163" upper="0.785398163" effort="2" velocity="1"/>
     <dynamics damping="0.005" friction="0"/>
   </joint>
   <link name="f1_abd">
@@ -116,9 +116,9 @@
   <joint name="f1_j1" type="revolute">
     <parent link="f1_abd"/>
     <child link="f1_proximal"/>
-    <origin xyz="0 0 0" rpy="0 0 0"/>
+    <origin xyz="0 0 0" rpy="0 -1.57079633 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-0.174532925" upper="2.35619449" effort="1" velocity="1"/>
+    <limit lower="-0.174532925" upper="2.35619449" effort="2" velocity="1"/>
     <dynamics damping="0.005" friction="0"/>
   </joint>
   <link name="f1_proximal">
@@ -141,7 +141,7 @@
     <child link="f1_distal"/>
     <origin xyz="0 0 -0.1" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-0.174532925" upper="2.96705973" effort="1" velocity="1"/>
+    <limit lower="-0.174532925" upper="2.96705973" effort="2" velocity="1"/>
     <dynamics damping="0.005" friction="0"/>
   </joint>
   <link name="f1_distal">
@@ -180,9 +180,9 @@
   <joint name="f2_j2" type="revolute">
     <parent link="palm"/>
     <child link="f2_abd"/>
-    <origin xyz="-0.134 1.64102671e-17 0.144" rpy="0 0 3.14159265"/>
+    <origin xyz="-0.0435 5.32721358e-18 0.18" rpy="0 0 3.14159265"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-0.785398163" upper="0.785398163" effort="1" velocity="1"/>
+    <limit lower="-0.785398163" upper="0.785398163" effort="2" velocity="1"/>
     <dynamics damping="0.005" friction="0"/>
   </joint>
   <link name="f2_abd">
@@ -195,9 +195,9 @@
   <joint name="f2_j1" type="revolute">
     <parent link="f2_abd"/>
     <child link="f2_proximal"/>
-    <origin xyz="0 0 0" rpy="0 0 0"/>
+    <origin xyz="0 0 0" rpy="0 -1.57079633 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-0.174532925" upper="2.35619449" effort="1" velocity="1"/>
+    <limit lower="-0.174532925" upper="2.35619449" effort="2" velocity="1"/>
     <dynamics damping="0.005" friction="0"/>
   </joint>
   <link name="f2_proximal">
@@ -220,7 +220,7 @@
     <child link="f2_distal"/>
     <origin xyz="0 0 -0.1" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-0.174532925" upper="2.96705973" effort="1" velocity="1"/>
+    <limit lower="-0.174532925" upper="2.96705973" effort="2" velocity="1"/>
     <dynamics damping="0.005" friction="0"/>
   </joint>
   <link name="f2_distal">
@@ -259,9 +259,9 @@
   <joint name="f3_j2" type="revolute">
     <parent link="palm"/>
     <child link="f3_abd"/>
-    <origin xyz="-2.46154007e-17 -0.134 0.144" rpy="0 0 4.71238898"/>
+    <origin xyz="-7.99082036e-18 -0.0435 0.18" rpy="0 0 4.71238898"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-0.785398163" upper="0.785398163" effort="1" velocity="1"/>
+    <limit lower="-0.785398163" upper="0.785398163" effort="2" velocity="1"/>
     <dynamics damping="0.005" friction="0"/>
   </joint>
   <link name="f3_abd">
@@ -274,9 +274,9 @@
   <joint name="f3_j1" type="revolute">
     <parent link="f3_abd"/>
     <child link="f3_proximal"/>
-    <origin xyz="0 0 0" rpy="0 0 0"/>
+    <origin xyz="0 0 0" rpy="0 -1.57079633 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-0.174532925" upper="2.35619449" effort="1" velocity="1"/>
+    <limit lower="-0.174532925" upper="2.35619449" effort="2" velocity="1"/>
     <dynamics damping="0.005" friction="0"/>
   </joint>
   <link name="f3_proximal">
@@ -299,7 +299,7 @@
     <child link="f3_distal"/>
     <origin xyz="0 0 -0.1" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-0.174532925" upper="2.96705973" effort="1" velocity="1"/>
+    <limit lower="-0.174532925" upper="2.96705973" effort="2" velocity="1"/>
     <dynamics damping="0.005" friction="0"/>
   </joint>
   <link name="f3_distal">
