@@ -241,24 +241,20 @@ class DualStageController:
         tac = obs.tactile
         force = np.asarray(tac.normal_force, dtype=float)
         in_contact = np.asarray(tac.in_contact, bool) & (force > self.config.force.contact_threshold)
-        points = np.empty((4, 3))
-        normals = np.empty((4, 3))
-        jac = np.empty((4, 3, 3))
-        for k in range(4):
-            if in_contact[k]:
+        last = self.last_normals
+        for k, touching in enumerate(in_contact.tolist()):
+            if touching:
                 u = kin.tip_rotations[k] @ tac.location[k]
-                nrm = np.linalg.norm(u)
-                u = u / nrm
-                self.last_normals[k] = -u
-            elif np.isnan(self.last_normals[k, 0]):
+                u = u / math.sqrt(u.dot(u))  # == u / np.linalg.norm(u)
+                last[k] = -u
+            elif math.isnan(last[k, 0]):
                 # never touched: assume the surface faces the tip from the object's axis
                 d = kin.tip_positions[k] - obs.object_pos
                 d[2] = 0.0
-                self.last_normals[k] = d / max(np.linalg.norm(d), 1e-9)
-            n = self.last_normals[k]
-            normals[k] = n
-            points[k] = kin.tip_positions[k] - r * n
-            jac[k] = kin.point_jacobian(k, points[k])
+                last[k] = d / max(np.linalg.norm(d), 1e-9)
+        normals = last.copy()
+        points = kin.tip_positions - r * normals
+        jac = kin.point_jacobians(points)
         return _Contacts(points, normals, jac, in_contact, force)
 
     # ---------------------------------------------------------------- helpers

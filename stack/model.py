@@ -31,6 +31,10 @@ def skew(r: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
 
 
+# skew(r) (row-major, 9 entries) taken from [0, r0, r1, r2, -r0, -r1, -r2]
+_SKEW_TAKE = np.array([0, 6, 2, 3, 0, 4, 5, 1, 0])
+
+
 @dataclass(frozen=True)
 class HandKinematics:
     """Kinematic quantities of the hand at one configuration (world frame).
@@ -56,8 +60,20 @@ class HandKinematics:
     def point_jacobian(self, k: int, point: np.ndarray) -> np.ndarray:
         """Translational Jacobian (3, 3) [m/rad] of a world point rigidly attached to
         fingertip ``k`` (e.g. the contact point on the sphere)."""
-        r = np.asarray(point, dtype=float) - self.tip_positions[k]
-        return self.tip_jacobians[k] - skew(r) @ self.tip_angular_jacobians[k]
+        r0, r1, r2 = (np.asarray(point, dtype=float) - self.tip_positions[k]).tolist()
+        # skew(r) from a flat tuple (same entries as skew(); cheaper than nested lists)
+        S = np.array((0.0, -r2, r1, r2, 0.0, -r0, -r1, r0, 0.0)).reshape(3, 3)
+        return self.tip_jacobians[k] - S @ self.tip_angular_jacobians[k]
+
+    def point_jacobians(self, points: np.ndarray) -> np.ndarray:
+        """Point Jacobians (4, 3, 3) [m/rad] of one world point per fingertip, shape
+        (4, 3): ``out[k] == point_jacobian(k, points[k])`` (bit for bit)."""
+        r = np.asarray(points, dtype=float) - self.tip_positions
+        ext = np.zeros((r.shape[0], 7))
+        ext[:, 1:4] = r
+        np.negative(r, out=ext[:, 4:7])
+        S = ext[:, _SKEW_TAKE].reshape(-1, 3, 3)
+        return self.tip_jacobians - S @ self.tip_angular_jacobians
 
     def hand_jacobian(self) -> np.ndarray:
         """Stacked 12×12 block-diagonal hand Jacobian of the tip centres [m/rad]."""
@@ -102,6 +118,17 @@ class HandModel:
         self.qdot_max = self.model.velocityLimit[self.pin_index].copy()
         self.effort_max = self.model.effortLimit[self.pin_index].copy()
         self._q_pin = np.zeros(12)
+        # per fingertip k: (k, frame id); buffers for the frame placements (4, 4, 4) and the
+        # frame Jacobians (4, 6, 12), and flat indices that pick the outputs from them
+        self._tips = tuple(enumerate(self.tip_frames))
+        kk = np.arange(N_FINGERS)[:, None, None]
+        ii = np.arange(3)[None, :, None]
+        cols = self.pin_index.reshape(N_FINGERS, 1, 3)
+        self._take_pos = (kk[:, :, 0] * 16 + np.arange(3)[None, :] * 4 + 3).copy()
+        self._take_rot = (kk * 16 + ii * 4 + np.arange(3)[None, None, :]).copy()
+        self._take_jv = (kk * 72 + ii * 12 + cols).copy()
+        self._take_jw = (kk * 72 + (ii + 3) * 12 + cols).copy()
+        self._lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
     def to_pinocchio(self, q: np.ndarray) -> np.ndarray:
         """Hand-order vector (12,) → Pinocchio order."""
@@ -123,20 +150,20 @@ class HandModel:
         qp[self.pin_index] = q
         pin.computeJointJacobians(m, d, qp)  # also runs forward kinematics
         pin.updateFramePlacements(m, d)
-        pos = np.empty((4, 3))
-        rot = np.empty((4, 3, 3))
-        jv = np.empty((4, 3, 3))
-        jw = np.empty((4, 3, 3))
-        for k, fid in enumerate(self.tip_frames):
-            placement = d.oMf[fid]
-            pos[k] = placement.translation
-            rot[k] = placement.rotation
-            J = pin.getFrameJacobian(m, d, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-            cols = self.pin_index[3 * k : 3 * k + 3]
-            jv[k] = J[:3, cols]
-            jw[k] = J[3:, cols]
-        grav = pin.computeGeneralizedGravity(m, d, qp)[self.pin_index]
-        return HandKinematics(q.copy(), pos, rot, jv, jw, grav.copy())
+        T = np.empty((4, 4, 4))  # placements, copied exactly from Pinocchio
+        J = np.empty((4, 6, 12))  # LOCAL_WORLD_ALIGNED frame Jacobians, Pinocchio columns
+        oMf = d.oMf
+        frame_jacobian = pin.getFrameJacobian
+        lwa = self._lwa
+        for k, fid in self._tips:
+            T[k] = oMf[fid].homogeneous
+            J[k] = frame_jacobian(m, d, fid, lwa)
+        pos = T.take(self._take_pos)
+        rot = T.take(self._take_rot)
+        jv = J.take(self._take_jv)
+        jw = J.take(self._take_jw)
+        grav = pin.computeGeneralizedGravity(m, d, qp).take(self.pin_index)
+        return HandKinematics(q.copy(), pos, rot, jv, jw, grav)
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """Joint-space mass matrix (12, 12) in hand order [kg·m²]."""

@@ -33,8 +33,9 @@ class ObjectSpec:
         shape: ``"cylinder"`` (upright) or ``"ellipsoid"``.
         radius: Cylinder radius [m].
         height: Cylinder height [m].
-        semi_axes: Ellipsoid semi-axes (a, b, c), c vertical [m]; c < min(a, b) keeps it
-            standing stably on the table.
+        semi_axes: Ellipsoid semi-axes (a, b, c), c vertical [m]; c ≤ min(a, b) keeps it
+            standing on the table (the default, c = b, is neutrally stable about x and
+            puts its equator near the hand's design grasp height).
         mass: Mass [kg].
         friction: Sliding friction coefficient with the fingertips and table [1].
         xy: Initial position on the table [m].
@@ -43,7 +44,7 @@ class ObjectSpec:
     shape: str = "cylinder"
     radius: float = 0.040
     height: float = 0.100
-    semi_axes: tuple[float, float, float] = (0.050, 0.042, 0.040)
+    semi_axes: tuple[float, float, float] = (0.052, 0.046, 0.046)
     mass: float = 0.5
     friction: float = 1.0
     xy: tuple[float, float] = (0.0, 0.0)

@@ -16,6 +16,7 @@ import numpy as np
 from scipy.optimize import nnls
 
 from .base import LPSolver, QPSolver
+
 from .problems import BoxQP, LinearProgram, ProblemError, Solution
 
 #: Largest number of LP variables the enumeration accepts (n · 2ⁿ⁻¹ box edges).
@@ -146,6 +147,11 @@ def _lp_optimum(
     return [lb[i] if c[i] >= 0.0 else ub[i] for i in range(len(c))]
 
 
+def _nnls(A: np.ndarray, b: np.ndarray, maxiter: int | None) -> np.ndarray:
+    """``scipy.optimize.nnls(A, b, maxiter=maxiter)[0]`` (public API only)."""
+    return nnls(A, b, maxiter=maxiter)[0]
+
+
 class ExactLP(LPSolver):
     """Gait LP (paper eq. 8) solved exactly by enumerating the vertices of box ∩ plane.
 
@@ -228,6 +234,11 @@ class ExactQP(QPSolver):
     @staticmethod
     def free_mask(problem: BoxQP) -> np.ndarray:
         """Boolean mask of the variables with ``ub = +inf``; raises on other bounds."""
+        ub = problem.ub
+        free = ub == np.inf  # == np.isposinf(ub) for a float array
+        # fast path: one cheap test per bound; the messages below are built only on failure
+        if not problem.lb.any() and not (ub != 0.0)[~free].any():
+            return free
         bad_lb = np.flatnonzero(problem.lb != 0.0)
         if bad_lb.size:
             i = int(bad_lb[0])
@@ -252,7 +263,7 @@ class ExactQP(QPSolver):
         status, message = "solved", ""
         if free.any():
             try:
-                x[free] = nnls(problem.A[:, free], problem.b, maxiter=self.maxiter)[0]
+                x[free] = _nnls(problem.A[:, free], problem.b, self.maxiter)
             except RuntimeError as exc:  # scipy: "Maximum number of iterations reached."
                 status, message = "max_iter", str(exc)
         elapsed = time.perf_counter() - t0

@@ -27,8 +27,9 @@ def _vector(name: str, value, n: int | None = None, allow_inf: bool = False) -> 
         raise ProblemError(f"{name} must be a 1-D array, got shape {arr.shape}")
     if n is not None and arr.shape[0] != n:
         raise ProblemError(f"{name} must have length {n}, got {arr.shape[0]}")
-    bad = np.isnan(arr) if allow_inf else ~np.isfinite(arr)
-    if bad.any():
+    ok = (not np.isnan(arr).any()) if allow_inf else np.isfinite(arr).all()
+    if not ok:
+        bad = np.isnan(arr) if allow_inf else ~np.isfinite(arr)
         raise ProblemError(f"{name} has non-finite entries at {np.flatnonzero(bad).tolist()}")
     return arr
 
@@ -113,11 +114,13 @@ class BoxQP:
         object.__setattr__(self, "b", _vector("b", self.b, m))
         object.__setattr__(self, "lb", _vector("lb", self.lb, n))
         ub = _vector("ub", self.ub, n, allow_inf=True)
-        if np.isneginf(ub).any() or (ub < self.lb).any():
+        # lb is finite here, so ub = -inf is caught by ub < lb as well
+        if (ub < self.lb).any():
             raise ProblemError("ub must be >= lb and not -inf")
         object.__setattr__(self, "ub", ub)
-        object.__setattr__(self, "H", 2.0 * A.T @ A)
-        object.__setattr__(self, "g", -2.0 * A.T @ self.b)
+        At = A.T
+        object.__setattr__(self, "H", 2.0 * At @ A)
+        object.__setattr__(self, "g", -2.0 * At @ self.b)
 
     @property
     def n(self) -> int:
@@ -131,7 +134,7 @@ class BoxQP:
     def violation(self, x: np.ndarray) -> float:
         """Largest bound violation of ``x``."""
         x = np.asarray(x, dtype=float)
-        return max(float(np.max(self.lb - x, initial=0.0)), float(np.max(x - self.ub, initial=0.0)))
+        return max(float((self.lb - x).max(initial=0.0)), float((x - self.ub).max(initial=0.0)))
 
 
 @dataclass(frozen=True)
