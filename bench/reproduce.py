@@ -69,14 +69,17 @@ def main() -> int:
         f"Machine: {platform.processor() or platform.machine()}, {mp.cpu_count()} cores, Python "
         f"{platform.python_version()}; {a.jobs} runs in parallel; {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
         "Command: `.venv/bin/python bench/reproduce.py`. Paper (Sec. 6.3): continuous rotation with gaits, "
-        "< 90° without; max position error 5 mm, max orientation error 0.02 rad; Q̇ > 0 during gaits.", "",
-        "| run | rotation [rad] | dropped | max pos err [mm] | max ori err [mrad] | gaits | Q̇>0 share | "
+        "< 90° without; max position error 5 mm, max orientation error 0.02 rad; Q̇ > 0 during gaits.",
+        "'Tracked' rotation: up to the first time after settling that the orientation error exceeds 0.1 rad. "
+        "Errors are maxima after settling (grasp + lift time + 0.5 s) over the whole run, including after a drop.", "",
+        "| run | rotation tracked / final [rad] | dropped | max pos err [mm] | max ori err [mrad] | gaits | Q̇>0 share | "
         "mean ΔQ per gait | ΔQ>0 share | tick p50/p99 [µs] |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, s in results:
         lines.append(
-            f"| {name} | {_fmt(s['rotation_rad'], nd=2)} | {'**yes**' if s['dropped'] else 'no'} | "
+            f"| {name} | {_fmt(s['rotation_tracked_rad'], nd=2)} / {_fmt(s['rotation_rad'], nd=2)} | "
+            f"{'**yes** at ' + _fmt(s['first_lost_s']) + ' s' if s['dropped'] else 'no'} | "
             f"{_fmt(s['max_position_error_m'], 1e3)} | {_fmt(s['max_orientation_error_rad'], 1e3)} | "
             f"{s['gait_count']} | {_fmt(s['qdot_positive_fraction'], nd=3)} | "
             f"{_fmt(s['quality_gain_mean'], 1e4, 2)}e-4 | {_fmt(s['quality_gain_positive_fraction'], nd=2)} | "

@@ -200,6 +200,10 @@ def run_experiment(spec: ExperimentSpec, progress=None) -> RunResult:
     return RunResult(summarize(spec, series), series)
 
 
+#: Orientation error beyond which the object no longer counts as tracked [rad].
+TRACKING_LOST_RAD = 0.1
+
+
 def _gaits(s: dict) -> list[tuple[int, int, int]]:
     """(start index, end index, event code at the end) of every gait in the series."""
     ev = s["gait_event"]
@@ -241,6 +245,11 @@ def summarize(spec: ExperimentSpec, s: dict) -> dict:
         if run * cc.control_dt > 0.1:
             lost_long = True
             break
+    # rotation while tracking: up to the first time after settling that the orientation
+    # error exceeds TRACKING_LOST_RAD (the whole run if it never does)
+    off = np.flatnonzero(after & (ori_err > TRACKING_LOST_RAD))
+    i_track = off[0] if off.size else len(t) - 1
+    lost_idx = np.flatnonzero(lost)
     gait_ticks = mode == int(Mode.GAIT)
     qd = s["qdot_rate"][gait_ticks]
     gaits = _gaits(s)
@@ -262,6 +271,9 @@ def summarize(spec: ExperimentSpec, s: dict) -> dict:
         "max_orientation_error_rad": float(ori_err[after].max()) if after.any() else float("nan"),
         "rms_position_error_m": float(np.sqrt((pos_err[after] ** 2).mean())) if after.any() else float("nan"),
         "dropped": fell or lost_long,
+        "rotation_tracked_rad": float(s["object_yaw"][i_track]),
+        "tracking_lost_s": float(t[off[0]]) if off.size else None,
+        "first_lost_s": float(t[lost_idx[0]]) if lost_idx.size else None,
         "time_in_mode_s": {mode_names[m]: float((mode == m).sum() * cc.control_dt) for m in mode_names},
         "gait_count": int((s["gait_event"] == GAIT_EVENTS["start"]).sum()),
         "gait_aborts": sum(code == GAIT_EVENTS["abort"] for _, _, code in gaits),
