@@ -36,7 +36,7 @@ class QualityConfig:
     Attributes:
         w1: Weight of the object grasp quality Q_o in Q (eq. 3) [1/m²] (paper: 0.99).
         w2: Weight of the hand manipulability Q_h in Q (eq. 3) [1] (paper: 0.01; ours
-            0.04: Q_o scales with the object's size², and with the paper's ratio the
+            0.06: Q_o scales with the object's size², and with the paper's ratio the
             gaits of our hand around a 4 cm cylinder relocate a finger by only ≈ 13°,
             less than the object turns in a gait cycle, so the joints drift to their
             limits; see the reproduction issue's note).
@@ -51,7 +51,7 @@ class QualityConfig:
     """
 
     w1: float = 0.99
-    w2: float = 0.04
+    w2: float = 0.06
     delta_q: float | None = None
     delta_q_drop: float = 0.0004
     min_hold_time: float = 0.3

@@ -8,7 +8,7 @@ from stack.config import ConfigError, ControllerConfig, config_from_dict, load_c
 def test_paper_defaults():
     c = ControllerConfig()
     # w2 deviates from the paper's 0.01 (documented in QualityConfig): our object's Q_o scale
-    assert (c.quality.w1, c.quality.w2) == (0.99, 0.04)
+    assert (c.quality.w1, c.quality.w2) == (0.99, 0.06)
     assert (c.gait.qdot_min, c.gait.qdot_max, c.gait.sigma, c.gait.delta) == (-1.0, 1.0, 0.002, 1e-5)
     assert c.gait.kv == (0.1, 0.1, 0.1) and c.gait.kf == (1.0, 1.0, 1.0)
     assert (c.force.alpha1, c.force.alpha2, c.force.alpha3) == (0.01, 0.01, 1000.0)
