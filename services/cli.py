@@ -1,14 +1,19 @@
 """The ``fingergait`` command line.
 
 Subcommands:
-    info   build the scene, let the open hand settle without grasping, print a model summary
-    run    one closed-loop experiment in one process (plant + controller in lockstep)
+    info        build the scene, let the open hand settle without grasping, print a model summary
+    run         one closed-loop experiment: in one process (default), or ``--transport
+                lockstep|realtime``: plant and controller processes over zenoh on loopback
+    demo        the default experiment as two processes over zenoh (lockstep), summary + output folder
+    plant       the plant process (listens on tcp/127.0.0.1:7447 by default)
+    controller  the controller process (connects to tcp/127.0.0.1:7447 by default)
+    monitor     live view or JSON lines of a rig's telemetry
+    query       plant info / reset, controller settings (solver switch between runs)
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import time
@@ -16,6 +21,8 @@ import tomllib
 from pathlib import Path
 
 import numpy as np
+
+from .options import DEFAULT_RIG, add_network_options, add_run_options
 
 
 def _info(args: argparse.Namespace) -> int:
@@ -50,32 +57,46 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def _run_parser(sub) -> None:
-    p = sub.add_parser("run", help="run one closed-loop experiment in one process")
-    p.add_argument("--scenario", type=Path, help="TOML scenario file (CLI options win)")
-    p.add_argument("--object", choices=["cylinder", "ellipsoid"])
-    p.add_argument("--radius", type=float, help="cylinder radius [m]")
-    p.add_argument("--height", type=float, help="cylinder height [m]")
-    p.add_argument("--semi-axes", type=float, nargs=3, metavar=("A", "B", "C"), help="ellipsoid [m]")
-    p.add_argument("--mass", type=float, help="object mass [kg]")
-    p.add_argument("--friction", type=float, help="friction coefficient")
-    p.add_argument("--omega", type=float, help="rotation rate about z [rad/s] (default 0.2)")
-    p.add_argument("--lift", type=float, help="lift height [m] (default 0.011)")
-    p.add_argument("--duration", type=float, help="simulated time [s] (default 40)")
-    p.add_argument("--no-gaits", action="store_true", help="disable finger gaiting (Fig. 5a)")
-    p.add_argument("--solver", choices=["proxsuite", "piqp", "exact"])
-    p.add_argument("--mass-error", type=float, help="controller's mass belief off by FRAC")
-    p.add_argument("--disturbance", type=float, help="push on the object [N]")
-    p.add_argument("--disturbance-at", type=float, help="push start [s]")
-    p.add_argument("--disturbance-duration", type=float, help="push duration [s]")
-    p.add_argument("--seed", type=int)
-    p.add_argument("--config", type=Path, help="controller configuration TOML")
+    p = sub.add_parser("run", help="run one closed-loop experiment (in one process, or two over zenoh)")
+    add_run_options(p)
     p.add_argument("--out", type=Path, default=Path("runs/default"), help="output folder")
+    p.add_argument("--transport", choices=["inproc", "lockstep", "realtime"], default="inproc",
+                   help="inproc: one process (default); lockstep / realtime: plant and controller processes "
+                        "over zenoh on loopback (like demo)")
+    _pair_options(p)
+
+
+def _pair_options(p) -> None:
+    p.add_argument("--rig", default=DEFAULT_RIG, help=f"rig name (default {DEFAULT_RIG})")
+    p.add_argument("--peer-timeout", type=float, default=60.0, help="wait for the other process at start [s]")
+
+
+def _service_parsers(sub) -> None:
+    from . import controller_service, monitor, plant_service, query
+
+    d = sub.add_parser("demo", help="plant and controller as two processes over zenoh (lockstep), like run")
+    add_run_options(d)
+    d.add_argument("--out", type=Path, default=Path("runs/demo"), help="output folder")
+    d.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep")
+    _pair_options(d)
+    pp = sub.add_parser("plant", help="the plant process (zenoh)")
+    add_run_options(pp)
+    add_network_options(pp, "listen")
+    plant_service.add_arguments(pp)
+    pc = sub.add_parser("controller", help="the controller process (zenoh)")
+    add_run_options(pc)
+    add_network_options(pc, "connect")
+    controller_service.add_arguments(pc)
+    pm = sub.add_parser("monitor", help="watch a rig's telemetry")
+    add_network_options(pm, "connect")
+    monitor.add_arguments(pm)
+    pq = sub.add_parser("query", help="ask a rig: plant info / reset, controller config")
+    add_network_options(pq, "connect")
+    query.add_arguments(pq)
 
 
 def build_spec(args: argparse.Namespace):
     """Experiment spec from a scenario file and CLI options (CLI wins)."""
-    import dataclasses
-
     from stack.config import ConfigError, config_from_dict, load_config
     from stack.experiment import ExperimentSpec
     from stack.plant import ObjectSpec
@@ -146,19 +167,31 @@ def _progress(duration: float):
 def _run(args: argparse.Namespace) -> int:
     from stack.experiment import run_experiment
 
-    spec = build_spec(args)
+    from .outputs import print_digest, write_run
+
+    spec = build_spec(args)  # validate the options before starting any process
+    if args.transport != "inproc":
+        from .demo import run_pair
+
+        return run_pair(args, args.transport)
     result = run_experiment(spec, progress=_progress(spec.duration))
-    out = args.out
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "summary.json").write_text(json.dumps(result.summary, indent=2, default=float) + "\n")
-    np.savez_compressed(out / "timeseries.npz", **result.series)
-    s = result.summary
-    print(json.dumps({k: s[k] for k in ("object", "solver", "gaits", "duration_s", "rotation_rad",
-                                        "max_position_error_m", "max_orientation_error_rad", "dropped",
-                                        "gait_count", "qdot_positive_fraction", "quality_gain_mean",
-                                        "tick_us")}, indent=2, default=float))
-    print(f"wrote {out}/summary.json and {out}/timeseries.npz")
+    write_run(args.out, result.summary, result.series)
+    print_digest(result.summary, args.out)
     return 0
+
+
+_SERVICES = {"plant": "plant_service", "controller": "controller_service", "monitor": "monitor", "query": "query"}
+
+
+def _service(args: argparse.Namespace) -> int:
+    import importlib
+    import logging
+
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr,
+                        format=f"%(asctime)s.%(msecs)03d {args.command}[%(process)d] %(levelname)s %(message)s",
+                        datefmt="%H:%M:%S")
+    module = importlib.import_module(f"services.{_SERVICES[args.command]}")
+    return module.main(args)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -170,11 +203,19 @@ def main(argv: list[str] | None = None) -> int:
     pi = sub.add_parser("info", help="build the scene, settle, print a model summary")
     pi.add_argument("--object", choices=["cylinder", "ellipsoid"], default="cylinder")
     _run_parser(sub)
+    _service_parsers(sub)
     args = parser.parse_args(argv)
     try:
         if args.command == "info":
             return _info(args)
-        return _run(args)
+        if args.command == "run":
+            return _run(args)
+        if args.command == "demo":
+            from .demo import run_pair
+
+            build_spec(args)
+            return run_pair(args, args.mode)
+        return _service(args)
     except (ConfigError, ValueError, FileNotFoundError, tomllib.TOMLDecodeError) as exc:
         print(f"fingergait: error: {exc}", file=sys.stderr)
         return 2

@@ -1,0 +1,427 @@
+"""Zenoh transport of fingergait: the only module that imports zenoh.
+
+Key expressions (``<rig>``: see :func:`stack.codec.check_rig`; payloads: :mod:`stack.codec`)::
+
+    fingergait/<rig>/plant/observation        plant → controller   OBSERVATION
+    fingergait/<rig>/controller/command       controller → plant   COMMAND
+    fingergait/<rig>/plant/telemetry          plant → monitors     TELEMETRY (every tick, DROP)
+    fingergait/<rig>/controller/telemetry     controller → any     TELEMETRY (every tick, DROP)
+    fingergait/<rig>/plant/event              plant → controller   EVENT (end of run)
+    fingergait/<rig>/plant/info               queryable: INFO (plant state, run, counters)
+    fingergait/<rig>/plant/reset              queryable: restart the run (new epoch), INFO reply
+    fingergait/<rig>/controller/config        queryable: INFO (settings); ``?solver=NAME`` switches
+                                              the solver from the next run (epoch) on
+    fingergait/<rig>/alive/<process>          liveliness tokens (plant, controller, monitor-<pid>)
+
+Sessions are never opened with zenoh's defaults (which listen on all interfaces and scout
+by multicast): :func:`zenoh_config` builds peer mode with explicit endpoints, multicast and
+gossip scouting off, a connect timeout and a short lease. Peers do not forward for one
+another: a monitor sees the telemetry of the process it is connected to (the plant's
+telemetry carries the controller's diagnostics).
+
+Callbacks only append ``(payload bytes, arrival time)`` to a bounded :class:`Inbox`; all
+work happens in the owner's loop, which waits with timeouts (:class:`ReceiveTimeout`
+carries a message naming the key expression and what to check).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import zenoh
+
+from stack.codec import check_rig
+
+from .options import NetworkOptions
+
+log = logging.getLogger(__name__)
+
+PREFIX = "fingergait"
+
+
+class TransportError(RuntimeError):
+    """The transport cannot be set up or a peer is unreachable / gone."""
+
+
+class ReceiveTimeout(TransportError, TimeoutError):
+    """Nothing arrived in time; the message says on which key and what to check."""
+
+
+# ---------------------------------------------------------------------- key expressions
+class Keys:
+    """Key expressions of one rig (see the module docstring)."""
+
+    def __init__(self, rig: str) -> None:
+        check_rig(rig)
+        self.rig = rig
+        base = f"{PREFIX}/{rig}"
+        self.observation = f"{base}/plant/observation"
+        self.command = f"{base}/controller/command"
+        self.plant_telemetry = f"{base}/plant/telemetry"
+        self.controller_telemetry = f"{base}/controller/telemetry"
+        self.telemetry = f"{base}/*/telemetry"
+        self.event = f"{base}/plant/event"
+        self.plant_info = f"{base}/plant/info"
+        self.plant_reset = f"{base}/plant/reset"
+        self.controller_config = f"{base}/controller/config"
+        self._alive = f"{base}/alive"
+
+    def alive(self, process: str) -> str:
+        """Liveliness key of ``process`` (``plant``, ``controller``, ``monitor-<pid>``, ``*``)."""
+        return f"{self._alive}/{process}"
+
+
+# ---------------------------------------------------------------------- configuration
+#: Reconnection attempts: first after 0.1 s, then doubling up to 1 s.
+_RETRY = "{period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2}"
+
+
+def _explicit(cfg: zenoh.Config, key: str) -> bool:
+    return json.loads(cfg.get_json(key)) is not None
+
+
+def zenoh_config(options: NetworkOptions) -> zenoh.Config:
+    """A zenoh configuration from ``options`` that never falls back to zenoh's defaults.
+
+    Without a config file: peer mode, ``listen``/``connect`` endpoints as given,
+    multicast and gossip scouting off, connect timeout and lease from ``options``.
+    With a config file (JSON5): it must set ``mode``, ``scouting.multicast.enabled`` and
+    at least one endpoint (in the file or in ``options``); gossip scouting, the connect
+    timeout and the retry period are filled in when the file leaves them unset.
+
+    Raises:
+        TransportError: no endpoint at all, or a config file relying on defaults.
+    """
+    if options.config_file is not None:
+        path = Path(options.config_file)
+        if not path.is_file():
+            raise TransportError(f"zenoh config file {path} not found")
+        try:
+            cfg = zenoh.Config.from_file(str(path))
+        except zenoh.ZError as exc:
+            raise TransportError(f"zenoh config file {path}: {exc}") from None
+        missing = [k for k in ("mode", "scouting/multicast/enabled") if not _explicit(cfg, k)]
+        if missing:
+            raise TransportError(
+                f"zenoh config file {path} leaves {', '.join(k.replace('/', '.') for k in missing)} unset; "
+                "refusing zenoh's defaults (they listen on all interfaces and scout by multicast): set them "
+                "explicitly, e.g. mode: \"peer\", scouting: {multicast: {enabled: false}}")
+        file_listen = json.loads(cfg.get_json("listen/endpoints"))
+        file_connect = json.loads(cfg.get_json("connect/endpoints"))
+        has_listen = isinstance(file_listen, list) and len(file_listen) > 0
+        if not (has_listen or file_connect or options.listen or options.connect):
+            raise TransportError(f"zenoh config file {path} sets no listen/connect endpoints (and none were given "
+                                 "with --listen/--connect); refusing zenoh's default listeners")
+        listen = (list(file_listen) if has_listen else []) + list(options.listen)
+        connect = list(file_connect or []) + list(options.connect)
+        fill = {"scouting/gossip/enabled": "false",
+                "connect/timeout_ms": str(int(options.connect_timeout * 1000)),
+                "connect/retry": _RETRY}
+        for key, value in fill.items():
+            if not _explicit(cfg, key):
+                cfg.insert_json5(key, value)
+    else:
+        if not options.listen and not options.connect:
+            raise TransportError("no zenoh endpoint given (--listen / --connect / --zenoh-config); "
+                                 "refusing zenoh's default listeners")
+        cfg = zenoh.Config()
+        listen, connect = list(options.listen), list(options.connect)
+        settings = {
+            "mode": '"peer"',
+            "scouting/multicast/enabled": "false",
+            "scouting/gossip/enabled": "false",
+            "connect/timeout_ms": str(int(options.connect_timeout * 1000)),
+            "connect/exit_on_failure": "false",
+            "connect/retry": _RETRY,
+            "transport/link/tx/lease": str(int(options.lease * 1000)),
+        }
+        for key, value in settings.items():
+            cfg.insert_json5(key, value)
+    for ep in listen + connect:
+        if not isinstance(ep, str) or "/" not in ep:
+            raise TransportError(f"bad zenoh endpoint {ep!r}: expected PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447")
+    cfg.insert_json5("listen/endpoints", json.dumps(listen))
+    cfg.insert_json5("connect/endpoints", json.dumps(connect))
+    return cfg
+
+
+def loopback(port: int, role: str) -> NetworkOptions:
+    """Loopback options: ``role`` ``"listen"`` listens on ``tcp/127.0.0.1:port``,
+    ``"connect"`` connects to it."""
+    ep = (f"tcp/127.0.0.1:{int(port)}",)
+    if role == "listen":
+        return NetworkOptions(listen=ep)
+    if role == "connect":
+        return NetworkOptions(connect=ep)
+    raise ValueError(f"role must be 'listen' or 'connect', got {role!r}")
+
+
+# ---------------------------------------------------------------------- receiving
+@dataclass(frozen=True)
+class Received:
+    """One sample: its payload and when the callback saw it (``time.monotonic()`` [s])."""
+
+    payload: bytes
+    arrival: float
+    key: str
+
+
+class Inbox:
+    """Bounded FIFO between zenoh callback threads (which only append) and one consumer.
+
+    When full, the oldest item is dropped (counted in :attr:`overflow`): a callback never
+    blocks.
+
+    Args:
+        capacity: Maximum number of items kept.
+        key: Key expression (for error messages).
+    """
+
+    def __init__(self, capacity: int, key: str) -> None:
+        if capacity < 1:
+            raise ValueError("capacity must be >= 1")
+        self.capacity = capacity
+        self.key = key
+        self.overflow = 0
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+
+    def push(self, item) -> None:
+        """Append (callback side; never blocks)."""
+        if self._q.qsize() >= self.capacity:
+            try:
+                self._q.get_nowait()
+                self.overflow += 1
+            except queue.Empty:
+                pass
+        self._q.put(item)
+
+    def get(self, timeout: float):
+        """The oldest item, or ``None`` after ``timeout`` [s] (0: do not wait)."""
+        try:
+            if timeout <= 0:
+                return self._q.get_nowait()
+            return self._q.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
+    def drain(self, timeout: float) -> list:
+        """Everything queued, oldest first, waiting up to ``timeout`` [s] for the first
+        item (empty list after the timeout)."""
+        item = self.get(timeout)
+        items = []
+        while item is not None:
+            items.append(item)
+            item = self.get(0)
+        return items
+
+    def recv(self, timeout: float, what: str, hint: str = ""):
+        """The oldest item; raises :class:`ReceiveTimeout` after ``timeout`` [s]."""
+        item = self.get(timeout)
+        if item is None:
+            raise ReceiveTimeout(f"no {what} on {self.key} within {timeout:g} s" + (f"; {hint}" if hint else ""))
+        return item
+
+
+class Request:
+    """A query received by a queryable, answered by the owner's loop."""
+
+    def __init__(self, query) -> None:
+        self._query = query  # built in the callback: nothing else happens there
+
+    @property
+    def key(self) -> str:
+        return str(self._query.key_expr)
+
+    @property
+    def params(self) -> dict[str, str]:
+        """Selector parameters (``key?a=1;b=2`` → ``{"a": "1", "b": "2"}``)."""
+        text = str(self._query.parameters)
+        return dict(p.split("=", 1) if "=" in p else (p, "") for p in text.split(";") if p)
+
+    def reply(self, payload: bytes) -> None:
+        """Send ``payload`` and finish the query."""
+        try:
+            self._query.reply(self.key, payload)
+        finally:
+            self._query.drop()
+
+    def reply_error(self, text: str) -> None:
+        """Answer with an error and finish the query."""
+        try:
+            self._query.reply_err(text.encode("utf-8"))
+        finally:
+            self._query.drop()
+
+
+class Presence:
+    """Whether a process's liveliness token is present (updated by a callback)."""
+
+    def __init__(self, key: str) -> None:
+        self.key = key
+        self.alive = threading.Event()
+        self.gone = threading.Event()
+        self.seen = False
+
+    def _on_sample(self, sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            self.seen = True
+            self.gone.clear()
+            self.alive.set()
+        else:
+            self.alive.clear()
+            if self.seen:
+                self.gone.set()
+
+    def wait(self, timeout: float, hint: str = "") -> None:
+        """Return once present; raises :class:`ReceiveTimeout` after ``timeout`` [s]."""
+        if not self.alive.wait(timeout):
+            raise ReceiveTimeout(f"no liveliness token {self.key} within {timeout:g} s" + (f"; {hint}" if hint else ""))
+
+
+# ---------------------------------------------------------------------- publishing
+class Publisher:
+    """A declared publisher: ``put(bytes)``.
+
+    Args:
+        lockstep: ``True``: reliable with congestion control BLOCK and interactive
+            priority (the lockstep pair only); ``False``: DROP, so a slow or frozen
+            subscriber can never stall the sender.
+    """
+
+    def __init__(self, session: zenoh.Session, key: str, lockstep: bool, telemetry: bool = False) -> None:
+        self.key = key
+        cc = zenoh.CongestionControl.BLOCK if lockstep else zenoh.CongestionControl.DROP
+        prio = zenoh.Priority.DATA_LOW if telemetry else zenoh.Priority.INTERACTIVE_HIGH
+        self._pub = session.declare_publisher(key, congestion_control=cc, priority=prio, express=not telemetry)
+
+    def put(self, payload: bytes) -> None:
+        try:
+            self._pub.put(payload)
+        except zenoh.ZError as exc:
+            raise TransportError(f"publishing on {self.key}: {exc}") from None
+
+    @property
+    def matching(self) -> bool:
+        """Whether a subscriber matches (``matching_status`` is an object: read ``.matching``)."""
+        return bool(self._pub.matching_status.matching)
+
+
+# ---------------------------------------------------------------------- node
+class Node:
+    """One process's zenoh session for one rig.
+
+    Args:
+        rig: Rig name.
+        process: Process name for the liveliness token (``plant``, ``controller``, ...).
+        options: Endpoints (see :func:`zenoh_config`).
+    """
+
+    def __init__(self, rig: str, process: str, options: NetworkOptions) -> None:
+        self.keys = Keys(rig)
+        self.rig = rig
+        self.process = process
+        self.options = options
+        cfg = zenoh_config(options)
+        try:
+            self.session = zenoh.open(cfg)
+        except zenoh.ZError as exc:
+            raise TransportError(f"cannot open a zenoh session ({options.where}): {exc}") from None
+        self._entities: list = []
+        self._token = None
+        self._closed = False
+
+    def announce(self) -> None:
+        """Declare this process's liveliness token ``alive/<process>``. Call it after all
+        subscribers and queryables are declared: peers take the token as "ready"."""
+        if self._token is None:
+            self._token = self.session.liveliness().declare_token(self.keys.alive(self.process))
+
+    # -- declarations
+    def publisher(self, key: str, lockstep: bool = False, telemetry: bool = False) -> Publisher:
+        pub = Publisher(self.session, key, lockstep, telemetry)
+        self._entities.append(pub._pub)
+        return pub
+
+    def subscribe(self, key: str, capacity: int = 64) -> Inbox:
+        """Samples on ``key`` as :class:`Received` items in a bounded :class:`Inbox`."""
+        inbox = Inbox(capacity, key)
+
+        def on_sample(sample) -> None:
+            inbox.push(Received(sample.payload.to_bytes(), time.monotonic(), str(sample.key_expr)))
+
+        self._entities.append(self.session.declare_subscriber(key, zenoh.handlers.Callback(on_sample)))
+        return inbox
+
+    def serve(self, key: str, capacity: int = 16) -> Inbox:
+        """Queries on ``key`` as :class:`Request` items (answer them from the owner's loop)."""
+        inbox = Inbox(capacity, key)
+        self._entities.append(self.session.declare_queryable(
+            key, zenoh.handlers.Callback(lambda q: inbox.push(Request(q)))))
+        return inbox
+
+    def presence(self, process: str) -> Presence:
+        """Track the liveliness token of ``process``."""
+        p = Presence(self.keys.alive(process))
+        self._entities.append(self.session.liveliness().declare_subscriber(
+            p.key, zenoh.handlers.Callback(p._on_sample), history=True))
+        return p
+
+    def query(self, key: str, params: dict | None = None, timeout: float = 2.0, hint: str = "") -> bytes:
+        """The first reply payload to a query on ``key?params``.
+
+        Raises:
+            ReceiveTimeout: no reply within ``timeout`` [s].
+            TransportError: the queryable answered with an error.
+        """
+        selector = key + ("?" + ";".join(f"{k}={v}" for k, v in params.items()) if params else "")
+        for reply in self.session.get(selector, timeout=timeout):
+            if reply.ok is not None:
+                return reply.ok.payload.to_bytes()
+            raise TransportError(f"query {selector}: {reply.err.payload.to_bytes().decode('utf-8', 'replace')}")
+        raise ReceiveTimeout(f"no reply to {selector} (none within {timeout:g} s, or no queryable reachable)"
+                             + (f"; {hint}" if hint else ""))
+
+    # -- help texts
+    def hint(self, process: str) -> str:
+        """What to check when ``process`` does not answer."""
+        cmd = f"`fingergait {process} --rig {self.rig}`"
+        if self.options.connect:
+            return f"is {cmd} running and reachable at {', '.join(self.options.connect)}?"
+        if self.options.listen:
+            return f"is {cmd} running and connected to {', '.join(self.options.listen)} (where this process listens)?"
+        return f"is {cmd} running (zenoh config {self.options.config_file})?"
+
+    # -- shutdown
+    def close(self, timeout: float = 2.0) -> bool:
+        """Undeclare everything and close the session, waiting at most ``timeout`` [s]
+        (closing with a frozen peer can take 10 s). Returns whether it finished."""
+        if self._closed:
+            return True
+        self._closed = True
+        done = threading.Event()
+
+        def _close() -> None:
+            try:
+                for e in ([self._token] if self._token is not None else []) + self._entities[::-1]:
+                    try:
+                        e.undeclare()
+                    except zenoh.ZError as exc:
+                        log.debug("zenoh undeclare: %s", exc)
+                try:
+                    self.session.close()
+                except zenoh.ZError as exc:
+                    log.debug("zenoh close: %s", exc)
+            finally:
+                done.set()
+
+        threading.Thread(target=_close, name="zenoh-close", daemon=True).start()
+        if not done.wait(timeout):
+            log.warning("zenoh session did not close within %.1f s; leaving it to process exit", timeout)
+            return False
+        return True

@@ -1,0 +1,34 @@
+"""Run options handed to child processes rebuild the same experiment; network defaults."""
+
+import argparse
+
+from services.cli import build_spec
+from services.options import (DEFAULT_PORT, add_network_options, add_run_options, network_options, run_option_argv,
+                              spec_fingerprint)
+
+
+def parse(argv, role=None):
+    p = argparse.ArgumentParser()
+    add_run_options(p)
+    if role:
+        add_network_options(p, role)
+    return p.parse_args(argv)
+
+
+def test_run_options_round_trip_to_the_same_spec():
+    argv = ["--object", "ellipsoid", "--semi-axes", "0.05", "0.042", "0.04", "--mass", "0.45", "--duration", "2.5",
+            "--no-gaits", "--solver", "piqp", "--mass-error", "0.1", "--disturbance", "1.5", "--seed", "3"]
+    a = parse(argv)
+    again = parse(run_option_argv(a))
+    assert build_spec(again) == build_spec(a)
+    assert spec_fingerprint(build_spec(again)) == spec_fingerprint(build_spec(a))
+    assert spec_fingerprint(build_spec(parse(["--duration", "3"]))) != spec_fingerprint(build_spec(a))
+
+
+def test_network_defaults_by_role():
+    ep = f"tcp/127.0.0.1:{DEFAULT_PORT}"
+    assert network_options(parse([], "listen")).listen == (ep,)
+    assert network_options(parse([], "connect")).connect == (ep,)
+    o = network_options(parse(["--listen", "tcp/0.0.0.0:9000", "--connect", "tcp/10.0.0.2:7447"], "connect"))
+    assert o.listen == ("tcp/0.0.0.0:9000",) and o.connect == ("tcp/10.0.0.2:7447",)
+    assert "listening on tcp/0.0.0.0:9000" in o.where

@@ -1,0 +1,134 @@
+"""services.transport: configuration never falls back to zenoh defaults, key scheme,
+bounded inboxes, and pub/sub, queries and liveliness on loopback (in this process)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from services.options import NetworkOptions
+from services.transport import Inbox, Keys, Node, ReceiveTimeout, TransportError, loopback, zenoh_config
+
+from .conftest import free_port
+
+
+def cfg_value(cfg, key):
+    return json.loads(cfg.get_json(key))
+
+
+def test_default_config_is_explicit_peer_loopback_without_scouting():
+    cfg = zenoh_config(loopback(7447, "listen"))
+    assert cfg_value(cfg, "mode") == "peer"
+    assert cfg_value(cfg, "listen/endpoints") == ["tcp/127.0.0.1:7447"]
+    assert cfg_value(cfg, "connect/endpoints") == []
+    assert cfg_value(cfg, "scouting/multicast/enabled") is False
+    assert cfg_value(cfg, "scouting/gossip/enabled") is False
+    assert cfg_value(cfg, "connect/timeout_ms") == 1000
+    assert cfg_value(cfg, "transport/link/tx/lease") == 1000
+    assert cfg_value(zenoh_config(loopback(9, "connect")), "connect/endpoints") == ["tcp/127.0.0.1:9"]
+
+
+def test_refuses_to_run_without_endpoints_or_with_bad_ones():
+    with pytest.raises(TransportError, match="refusing zenoh's default"):
+        zenoh_config(NetworkOptions())
+    with pytest.raises(TransportError, match="bad zenoh endpoint"):
+        zenoh_config(NetworkOptions(listen=("127.0.0.1:7447",)))
+    with pytest.raises(ValueError):
+        loopback(7447, "both")
+
+
+def write(tmp_path, text: str):
+    p = tmp_path / "zenoh.json5"
+    p.write_text(text)
+    return p
+
+
+def test_config_file_must_set_mode_multicast_and_endpoints(tmp_path):
+    with pytest.raises(TransportError, match="mode"):
+        zenoh_config(NetworkOptions(config_file=write(tmp_path, '{scouting: {multicast: {enabled: false}}, '
+                                                                'listen: {endpoints: ["tcp/127.0.0.1:0"]}}')))
+    with pytest.raises(TransportError, match="scouting.multicast.enabled"):
+        zenoh_config(NetworkOptions(config_file=write(tmp_path, '{mode: "peer", '
+                                                                'listen: {endpoints: ["tcp/127.0.0.1:0"]}}')))
+    with pytest.raises(TransportError, match="no listen/connect endpoints"):
+        zenoh_config(NetworkOptions(config_file=write(tmp_path, '{mode: "peer", scouting: {multicast: '
+                                                                '{enabled: false}}}')))
+    with pytest.raises(TransportError, match="not found"):
+        zenoh_config(NetworkOptions(config_file=tmp_path / "missing.json5"))
+
+
+def test_config_file_is_completed_not_overridden(tmp_path):
+    path = write(tmp_path, '{mode: "client", scouting: {multicast: {enabled: false}}, '
+                           'connect: {endpoints: ["tcp/10.0.0.2:7447"], timeout_ms: 3000}}')
+    cfg = zenoh_config(NetworkOptions(config_file=path, connect=("tcp/127.0.0.1:7447",)))
+    assert cfg_value(cfg, "mode") == "client"
+    assert cfg_value(cfg, "connect/endpoints") == ["tcp/10.0.0.2:7447", "tcp/127.0.0.1:7447"]
+    assert cfg_value(cfg, "connect/timeout_ms") == 3000  # the file's value wins
+    assert cfg_value(cfg, "scouting/gossip/enabled") is False  # unset in the file: ours
+
+
+def test_key_expressions():
+    k = Keys("rig0")
+    assert k.observation == "fingergait/rig0/plant/observation"
+    assert k.command == "fingergait/rig0/controller/command"
+    assert k.plant_telemetry == "fingergait/rig0/plant/telemetry"
+    assert k.controller_telemetry == "fingergait/rig0/controller/telemetry"
+    assert k.telemetry == "fingergait/rig0/*/telemetry"
+    assert k.plant_info == "fingergait/rig0/plant/info"
+    assert k.plant_reset == "fingergait/rig0/plant/reset"
+    assert k.controller_config == "fingergait/rig0/controller/config"
+    assert k.alive("controller") == "fingergait/rig0/alive/controller"
+    with pytest.raises(ValueError):
+        Keys("a/b")
+
+
+def test_inbox_is_bounded_and_drops_the_oldest():
+    box = Inbox(3, "k")
+    for i in range(5):
+        box.push(i)
+    assert box.overflow == 2
+    assert box.drain(0) == [2, 3, 4]
+    assert box.get(0) is None and box.drain(0.01) == []
+    with pytest.raises(ReceiveTimeout, match=r"no command on k within 0.01 s; is it up\?"):
+        box.recv(0.01, "command", "is it up?")
+    with pytest.raises(ValueError):
+        Inbox(0, "k")
+
+
+def test_pub_sub_query_and_liveliness_on_loopback():
+    port = free_port()
+    a = Node("unit", "plant", loopback(port, "listen"))
+    b = Node("unit", "controller", loopback(port, "connect"))
+    try:
+        inbox = a.subscribe(a.keys.command)
+        queries = a.serve(a.keys.plant_info)
+        a.announce()
+        seen = b.presence("plant")
+        seen.wait(10.0)
+        pub = b.publisher(b.keys.command, lockstep=True)
+        b.announce()
+        a.presence("controller").wait(10.0)
+        pub.put(b"hello")
+        item = inbox.recv(10.0, "command")
+        assert item.payload == b"hello" and item.key == a.keys.command and item.arrival > 0
+
+        import threading
+
+        def answer():  # the owner's loop answers queries (here: a helper thread)
+            req = queries.recv(10.0, "query")
+            req.reply(json.dumps(req.params).encode())
+
+        t = threading.Thread(target=answer)
+        t.start()
+        reply = b.query(b.keys.plant_info, {"solver": "piqp", "x": "1"}, timeout=10.0)
+        t.join(10.0)
+        assert json.loads(reply) == {"solver": "piqp", "x": "1"}
+        with pytest.raises(ReceiveTimeout, match="no reply to fingergait/unit/controller/config"):
+            b.query(b.keys.controller_config, timeout=0.2)
+    finally:
+        assert b.close(5.0)
+    assert seen.alive.is_set()
+    gone = a.presence("controller")
+    assert not gone.alive.wait(0.2)  # history: the controller's token is gone
+    assert a.close(5.0) and a.close(5.0)  # closing twice is fine
