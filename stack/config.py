@@ -220,11 +220,14 @@ class ControllerConfig:
 
     Attributes:
         solver: Backend for both the LP and the QP: ``proxsuite``, ``piqp`` or ``exact``.
+            Default ``piqp``: bitwise reproducible across processes, so a lockstep run
+            over zenoh equals the in-process run; ProxQP 0.8 is not (two processes differ
+            by ≈ 1e-11 N from the first force QP on, then diverge chaotically).
         control_dt: Control period [s].
         tip_radius: Fingertip sphere radius [m] (known hand geometry).
     """
 
-    solver: str = "proxsuite"
+    solver: str = "piqp"
     control_dt: float = 0.002
     tip_radius: float = 0.010
     quality: QualityConfig = field(default_factory=QualityConfig)
