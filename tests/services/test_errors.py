@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import pytest
 
+from stack.config import ControllerConfig
+
 from services.options import NetworkOptions
 from services.transport import Node, TransportError
 from stack import codec
@@ -37,7 +39,8 @@ def test_controller_config_query_switches_the_solver_or_refuses(spawn):
     try:
         node.presence("controller").wait(TIMEOUT)
         info = codec.decode(node.query(node.keys.controller_config, {"solver": "exact"}, timeout=10.0), "cfg-t").info
-        assert info["solver"] == "proxsuite" and info["next_solver"] == "exact" and info["mode"] == "lockstep"
+        default = ControllerConfig().solver
+        assert info["solver"] == default and info["next_solver"] == "exact" and info["mode"] == "lockstep"
         with pytest.raises(TransportError, match="cplex"):
             node.query(node.keys.controller_config, {"solver": "cplex"}, timeout=10.0)
         with pytest.raises(TransportError, match="unknown parameter"):
