@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import threading
+import time
 
 import numpy as np
 
@@ -47,6 +49,16 @@ def malformed_commands() -> list[bytes]:
     return [b"garbage", good[:40], good[:-8], bytes(nan_tau), bytes(other_version), wrong_rig, b"\x00" * 300]
 
 
+def wait_matching(publisher, timeout: float) -> None:
+    """Block until ``publisher`` has a matching subscriber, at most ``timeout`` [s]."""
+    tick = threading.Event()
+    deadline = time.monotonic() + timeout
+    while not publisher.matching:
+        if time.monotonic() > deadline:
+            raise AssertionError(f"no subscriber matched within {timeout} s")
+        tick.wait(0.005)
+
+
 def same(a, b) -> bool:
     """Equality of JSON-like values with NaN equal to NaN."""
     if isinstance(a, dict) and isinstance(b, dict):
@@ -76,6 +88,10 @@ def test_lockstep_over_zenoh_equals_in_process_and_survives_malformed_messages(s
         # the run is going once the plant publishes telemetry
         first = telemetry.recv(TIMEOUT, "telemetry", "plant did not start")
         assert codec.decode(first.payload, RIG, codec.Kind.TELEMETRY).header.epoch == 0
+        # the test's publishers must know the subscribers before injecting (declarations
+        # propagate asynchronously); bounded wait on the matching status
+        wait_matching(pub_cmd, TIMEOUT)
+        wait_matching(pub_obs, TIMEOUT)
         for payload in bad_commands:
             pub_cmd.put(payload)
         pub_cmd.put(stale_command)
