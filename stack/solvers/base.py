@@ -54,6 +54,18 @@ class _Backend(abc.ABC):
         args = ", ".join(f"{k}={v!r}" for k, v in self.settings().items())
         return f"{type(self).__name__}({args})"
 
+    def _solution(self, problem, x, status: str, iterations: int, elapsed: float,
+                  message: str = "") -> Solution:
+        """The :class:`Solution` of a solve: without ``x`` (or when infeasible) no
+        objective and violation; otherwise ``problem.objective(x)`` and
+        ``problem.violation(x)``."""
+        if x is None or status == "infeasible":
+            return Solution(x=None, status=status, solver=self.name, iterations=iterations,
+                            solve_time_s=elapsed, message=message)
+        return Solution(x=x, status=status, solver=self.name, objective=problem.objective(x),
+                        violation=problem.violation(x), iterations=iterations,
+                        solve_time_s=elapsed, message=message)
+
 
 class LPSolver(_Backend):
     """Backend for the gait LP (paper eq. 8): ``min cᵀx, lb ≤ x ≤ ub, a_eqᵀx = b_eq``."""

@@ -268,15 +268,5 @@ class ExactQP(QPSolver):
                 status, message = "max_iter", str(exc)
         elapsed = time.perf_counter() - t0
         if status != "solved":
-            return Solution(
-                x=None, status=status, solver=self.name, solve_time_s=elapsed, message=message
-            )
-        return Solution(
-            x=x,
-            status=status,
-            solver=self.name,
-            objective=problem.objective(x),
-            violation=problem.violation(x),
-            iterations=0,
-            solve_time_s=elapsed,
-        )
+            return self._solution(problem, None, status, 0, elapsed, message)
+        return self._solution(problem, x, status, 0, elapsed)

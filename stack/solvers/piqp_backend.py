@@ -179,21 +179,7 @@ class PiqpLP(_PiqpBackend, LPSolver):
         elapsed = time.perf_counter() - t0
         if status == "max_iter" and not problem.is_feasible():
             status, msg = "infeasible", "the equality plane does not meet the box"
-        if x is None or status == "infeasible":
-            return Solution(
-                x=None, status=status, solver=self.name, iterations=iters,
-                solve_time_s=elapsed, message=msg,
-            )
-        return Solution(
-            x=x,
-            status=status,
-            solver=self.name,
-            objective=float(problem.c @ x),
-            violation=problem.violation(x),
-            iterations=iters,
-            solve_time_s=elapsed,
-            message=msg,
-        )
+        return self._solution(problem, x, status, iters, elapsed, msg)
 
 
 class PiqpQP(_PiqpBackend, QPSolver):
@@ -232,18 +218,4 @@ class PiqpQP(_PiqpBackend, QPSolver):
             problem.n, 0, problem.H.T, problem.g, None, None, problem.lb, problem.ub
         )
         elapsed = time.perf_counter() - t0
-        if x is None or status == "infeasible":
-            return Solution(
-                x=None, status=status, solver=self.name, iterations=iters,
-                solve_time_s=elapsed, message=msg,
-            )
-        return Solution(
-            x=x,
-            status=status,
-            solver=self.name,
-            objective=problem.objective(x),
-            violation=problem.violation(x),
-            iterations=iters,
-            solve_time_s=elapsed,
-            message=msg,
-        )
+        return self._solution(problem, x, status, iters, elapsed, msg)

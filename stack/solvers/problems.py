@@ -70,6 +70,10 @@ class LinearProgram:
     def n(self) -> int:
         return self.c.shape[0]
 
+    def objective(self, x: np.ndarray) -> float:
+        """``cᵀx``."""
+        return float(self.c @ x)
+
     def violation(self, x: np.ndarray) -> float:
         """Largest constraint violation of ``x`` (box and equality) [same units as x]."""
         x = np.asarray(x, dtype=float)

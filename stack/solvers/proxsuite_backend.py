@@ -297,21 +297,7 @@ class ProxsuiteLP(_ProxsuiteBackend, LPSolver):
             feasible=problem.is_feasible,
         )
         elapsed = time.perf_counter() - t0
-        if x is None or status == "infeasible":
-            return Solution(
-                x=None, status=status, solver=self.name, iterations=iters,
-                solve_time_s=elapsed, message=msg,
-            )
-        return Solution(
-            x=x,
-            status=status,
-            solver=self.name,
-            objective=float(problem.c @ x),
-            violation=problem.violation(x),
-            iterations=iters,
-            solve_time_s=elapsed,
-            message=msg,
-        )
+        return self._solution(problem, x, status, iters, elapsed, msg)
 
 
 class ProxsuiteQP(_ProxsuiteBackend, QPSolver):
@@ -370,18 +356,4 @@ class ProxsuiteQP(_ProxsuiteBackend, QPSolver):
             problem.n, 0, problem.H, problem.g, None, None, l_box, u_box
         )
         elapsed = time.perf_counter() - t0
-        if x is None or status == "infeasible":
-            return Solution(
-                x=None, status=status, solver=self.name, iterations=iters,
-                solve_time_s=elapsed, message=msg,
-            )
-        return Solution(
-            x=x,
-            status=status,
-            solver=self.name,
-            objective=problem.objective(x),
-            violation=problem.violation(x),
-            iterations=iters,
-            solve_time_s=elapsed,
-            message=msg,
-        )
+        return self._solution(problem, x, status, iters, elapsed, msg)
