@@ -9,6 +9,14 @@ Subcommands:
     controller  the controller process (connects to tcp/127.0.0.1:7447 by default)
     monitor     live view or JSON lines of a rig's telemetry
     query       plant info / reset, controller settings (solver switch between runs)
+    report      (re)write plots, video and report of an output folder
+    video       the MP4 of an output folder (or one frame as PNG with --at)
+    compare     several output folders side by side: one table, overlaid plots
+
+``run`` and ``demo`` leave in their output folder: summary.json, timeseries.npz, spec.json,
+the plots (services.plots), video.mp4 (services.video; --no-plots / --no-video switch them
+off) and report.md / report.html (services.report). Exit code 3: the run succeeded but the
+requested video could not be rendered (no headless OpenGL; the message names the packages).
 """
 
 from __future__ import annotations
@@ -64,6 +72,16 @@ def _run_parser(sub) -> None:
                    help="inproc: one process (default); lockstep / realtime: plant and controller processes "
                         "over zenoh on loopback (like demo)")
     _pair_options(p)
+    _output_options(p)
+
+
+def _output_options(p, video_only: bool = False) -> None:
+    if not video_only:
+        p.add_argument("--no-plots", action="store_true", help="do not write the PNG plots")
+    p.add_argument("--no-video", action="store_true", help="do not render video.mp4")
+    p.add_argument("--video-fps", type=float, default=30.0, help="video frame rate [1/s] (default 30)")
+    p.add_argument("--video-speed", type=float, default=1.0,
+                   help="run seconds per video second (default 1: real time; frames are skipped)")
 
 
 def _pair_options(p) -> None:
@@ -79,6 +97,7 @@ def _service_parsers(sub) -> None:
     d.add_argument("--out", type=Path, default=Path("runs/demo"), help="output folder")
     d.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep")
     _pair_options(d)
+    _output_options(d)
     pp = sub.add_parser("plant", help="the plant process (zenoh)")
     add_run_options(pp)
     add_network_options(pp, "listen")
@@ -93,6 +112,23 @@ def _service_parsers(sub) -> None:
     pq = sub.add_parser("query", help="ask a rig: plant info / reset, controller config")
     add_network_options(pq, "connect")
     query.add_arguments(pq)
+
+
+def _view_parsers(sub) -> None:
+    pr = sub.add_parser("report", help="(re)write plots, video and report.md/.html of an output folder")
+    pr.add_argument("run_dir", type=Path, help="output folder of run / demo (summary.json + timeseries.npz)")
+    _output_options(pr)
+    pv = sub.add_parser("video", help="MP4 of an output folder (replay), or one frame as PNG (--at)")
+    pv.add_argument("run_dir", type=Path, help="output folder of run / demo")
+    pv.add_argument("--out", type=Path, help="file to write (default RUN_DIR/video.mp4, or RUN_DIR/frame.png)")
+    pv.add_argument("--at", type=float, metavar="T", help="write the frame at run time T [s] as a PNG instead")
+    pv.add_argument("--fps", type=float, default=30.0, help="frame rate [1/s] (default 30)")
+    pv.add_argument("--speed", type=float, default=1.0, help="run seconds per video second (default 1)")
+    pv.add_argument("--width", type=int, default=640)
+    pv.add_argument("--height", type=int, default=480)
+    pc = sub.add_parser("compare", help="compare output folders: one table and overlaid plots (e.g. Fig. 5)")
+    pc.add_argument("run_dirs", type=Path, nargs="+", metavar="DIR", help="output folders of run / demo")
+    pc.add_argument("--out", type=Path, default=Path("runs/compare"), help="output folder (default runs/compare)")
 
 
 def build_spec(args: argparse.Namespace):
@@ -164,6 +200,64 @@ def _progress(duration: float):
     return cb
 
 
+def _command_line() -> str:
+    import shlex
+
+    return " ".join(["fingergait", *map(shlex.quote, sys.argv[1:])]) if sys.argv else "fingergait"
+
+
+def _write_spec(out: Path, spec) -> None:
+    """``spec.json``: the full experiment spec (what the summary does not repeat, e.g. the
+    push time), for the plots and the report."""
+    import dataclasses
+    import json
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "spec.json").write_text(json.dumps(dataclasses.asdict(spec), indent=2, default=str) + "\n")
+
+
+def views(out: Path, plots: bool = True, video: bool = True, fps: float = 30.0, speed: float = 1.0,
+          command: str | None = None, fresh: bool = True) -> int:
+    """Plots, video and report of the output folder ``out``; prints what was written.
+
+    ``fresh``: the folder holds a new run, so plots and video of an earlier run in it are
+    removed even when not remade; otherwise (``fingergait report``) those kept are linked.
+    Returns 0, or 3 when the video was requested but could not be rendered (the report
+    and plots are written all the same, and the reason is printed on stderr)."""
+    from .plots import PLOTS, write_plots
+    from .report import write_report
+    from .video import RenderUnavailable, write_video
+
+    out = Path(out)
+    if fresh:
+        for name in [n for n, _ in PLOTS] + ["video.mp4"]:
+            (out / name).unlink(missing_ok=True)
+    written = []
+    plot_list = None
+    if plots:
+        t0 = time.perf_counter()
+        plot_list = write_plots(out)
+        written.append(f"{len(plot_list)} plots ({time.perf_counter() - t0:.1f} s)")
+    info, error, code = None, None, 0
+    if video:
+        try:
+            info = write_video(out, fps=fps, speed=speed, progress=True)
+            written.append(f"{info.path.name} ({info.frames} frames, {info.render_fps:.0f} frames/s, {info.backend})")
+        except (RenderUnavailable, ValueError) as exc:
+            error, code = str(exc), 3
+            (out / "video.mp4").unlink(missing_ok=True)
+            print(error, file=sys.stderr)
+    md, _ = write_report(out, plot_list, info, error, command)
+    written.append(f"{md.name} and report.html")
+    print(f"wrote in {out}: " + ", ".join(written))
+    return code
+
+
+def _views_of(args: argparse.Namespace) -> int:
+    return views(args.out, plots=not args.no_plots, video=not args.no_video, fps=args.video_fps,
+                 speed=args.video_speed, command=_command_line())
+
+
 def _run(args: argparse.Namespace) -> int:
     from stack.experiment import run_experiment
 
@@ -173,13 +267,66 @@ def _run(args: argparse.Namespace) -> int:
     if args.transport != "inproc":
         from .demo import run_pair
 
-        return run_pair(args, args.transport)
+        code = run_pair(args, args.transport)
+        if code == 0:
+            _write_spec(Path(args.out), spec)
+            code = _views_of(args)
+        return code
     result = run_experiment(spec, progress=_progress(spec.duration))
     write_run(args.out, result.summary, result.series)
+    _write_spec(Path(args.out), spec)
     print_digest(result.summary, args.out)
+    return _views_of(args)
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from .demo import run_pair
+
+    spec = build_spec(args)
+    code = run_pair(args, args.mode)
+    if code == 0:
+        _write_spec(Path(args.out), spec)
+        code = _views_of(args)
+    return code
+
+
+def _report(args: argparse.Namespace) -> int:
+    for name in ("summary.json", "timeseries.npz"):
+        if not (args.run_dir / name).is_file():
+            raise FileNotFoundError(f"{args.run_dir / name} not found (is {args.run_dir} an output folder?)")
+    return views(args.run_dir, plots=not args.no_plots, video=not args.no_video, fps=args.video_fps,
+                 speed=args.video_speed, command=None, fresh=False)
+
+
+def _video(args: argparse.Namespace) -> int:
+    from .video import RenderUnavailable, save_frame, write_video
+
+    if not (args.run_dir / "timeseries.npz").is_file():
+        raise FileNotFoundError(f"{args.run_dir / 'timeseries.npz'} not found (is {args.run_dir} an output folder?)")
+    try:
+        if args.at is not None:
+            path = save_frame(args.run_dir, args.at, args.out or args.run_dir / "frame.png", args.width, args.height)
+            print(f"wrote {path}")
+            return 0
+        info = write_video(args.run_dir, args.out, args.fps, args.width, args.height, args.speed, progress=True)
+    except RenderUnavailable as exc:
+        print(exc, file=sys.stderr)
+        return 3
+    print(f"wrote {info.path}: {info.frames} frames at {info.fps:g} fps, {info.width}x{info.height}, "
+          f"{info.render_fps:.0f} frames/s ({info.backend}, {info.wall_s:.1f} s)")
     return 0
 
 
+def _compare(args: argparse.Namespace) -> int:
+    from .compare import write_compare
+
+    md, plots, tab = write_compare(list(args.run_dirs), args.out)
+    print(tab)
+    print(f"wrote {md} and {len(plots)} plots in {args.out}")
+    return 0
+
+
+_VIEWS = {"report": _report, "video": _video, "compare": _compare}
 _SERVICES = {"plant": "plant_service", "controller": "controller_service", "monitor": "monitor", "query": "query"}
 
 
@@ -204,6 +351,7 @@ def main(argv: list[str] | None = None) -> int:
     pi.add_argument("--object", choices=["cylinder", "ellipsoid"], default="cylinder")
     _run_parser(sub)
     _service_parsers(sub)
+    _view_parsers(sub)
     args = parser.parse_args(argv)
     try:
         if args.command == "info":
@@ -211,10 +359,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "run":
             return _run(args)
         if args.command == "demo":
-            from .demo import run_pair
-
-            build_spec(args)
-            return run_pair(args, args.mode)
+            return _demo(args)
+        if args.command in _VIEWS:
+            return _VIEWS[args.command](args)
         return _service(args)
     except (ConfigError, ValueError, FileNotFoundError, tomllib.TOMLDecodeError) as exc:
         print(f"fingergait: error: {exc}", file=sys.stderr)
