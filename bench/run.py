@@ -4,6 +4,8 @@
                                              # 20 s closed-loop runs -> bench/results/solvers.{json,md}
     .venv/bin/python -m bench.run --quick    # seconds-long smoke -> bench/results/solvers-quick.{json,md}
     .venv/bin/python -m bench.run --quick -- -k lp    # extra arguments after -- go to pytest
+    .venv/bin/python -m bench.run --sweep [--quick]   # the closed-loop sweep instead (bench/sweep.py)
+                                                      # -> bench/results/sweep[-quick].{json,md}
 
 It runs ``pytest bench/test_bench_solvers.py --benchmark-json ...`` in a child process
 (same interpreter, working directory the repository root), then writes
@@ -14,7 +16,10 @@ It runs ``pytest bench/test_bench_solvers.py --benchmark-json ...`` in a child p
 - ``PREFIX.md``: one table per benchmark group (gait LP warm/cold, force QP warm/cold,
   closed-loop stage timings) and the machine description.
 
-``main(argv)`` returns the pytest exit code (0: every benchmark ran).
+``main(argv)`` returns the pytest exit code (0: every benchmark ran). With ``--sweep`` it
+runs :func:`bench.sweep.main` instead (solver × control rate × transport closed loops;
+``--quick``, ``--duration``, ``--out``, ``--report-only`` are handed over, arguments after
+``--`` too, e.g. ``-- --solvers piqp --transports realtime``) and returns its exit code.
 """
 
 from __future__ import annotations
@@ -249,7 +254,7 @@ def markdown(output: dict, mode: str, command: str) -> str:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(
         prog="bench.run", description=__doc__.split("\n")[0],
-        epilog="Arguments after -- are passed to pytest.")
+        epilog="Arguments after -- are passed to pytest (with --sweep: to bench.sweep).")
     p.add_argument("--quick", action="store_true",
                    help=f"smoke version ({QUICK['problems']} problems, {QUICK['duration']:g} s loops)")
     p.add_argument("--problems", type=int, default=None, help="problems per stream (0: all)")
@@ -258,12 +263,25 @@ def main(argv=None) -> int:
                    help="output prefix (default bench/results/solvers, or solvers-quick)")
     p.add_argument("--report-only", type=Path, default=None, metavar="JSON",
                    help="only rewrite the Markdown next to a JSON written by this script")
+    p.add_argument("--sweep", action="store_true",
+                   help="run the closed-loop sweep (bench/sweep.py: solver × rate × transport) instead; "
+                        "arguments after -- go to bench.sweep")
     argv = list(sys.argv[1:] if argv is None else argv)
     extra: list[str] = []
     if "--" in argv:
         k = argv.index("--")
         argv, extra = argv[:k], argv[k + 1:]
     args = p.parse_args(argv)
+    if args.sweep:
+        from bench import sweep
+
+        if args.problems is not None:
+            p.error("--problems does not apply to --sweep")
+        sweep_argv = (["--quick"] if args.quick else []) + \
+            (["--duration", repr(args.duration)] if args.duration is not None else []) + \
+            (["--out", str(args.out)] if args.out is not None else []) + \
+            (["--report-only", str(args.report_only)] if args.report_only is not None else [])
+        return sweep.main(sweep_argv + extra)
     if args.report_only is not None:
         output = json.loads(args.report_only.read_text())
         info = output.get("fingergait", {})
