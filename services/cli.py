@@ -352,6 +352,14 @@ def main(argv: list[str] | None = None) -> int:
     _run_parser(sub)
     _service_parsers(sub)
     _view_parsers(sub)
+    pb = sub.add_parser("bench", help="solver benchmarks (or --sweep: solver × rate × transport); "
+                                      "--quick: seconds-long smoke run", add_help=False)
+    pb.add_argument("bench_args", nargs=argparse.REMAINDER, help="arguments of bench/run.py (see --help)")
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["bench"]:  # all further arguments belong to bench/run.py
+        from bench.run import main as bench_main
+
+        return bench_main(argv[1:])
     args = parser.parse_args(argv)
     try:
         if args.command == "info":
