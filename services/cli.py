@@ -7,7 +7,8 @@ Subcommands:
     demo        the default experiment as two processes over zenoh (lockstep), summary + output folder
     plant       the plant process (listens on tcp/127.0.0.1:7447 by default)
     controller  the controller process (connects to tcp/127.0.0.1:7447 by default)
-    monitor     live view or JSON lines of a rig's telemetry
+    monitor     live view or JSON lines of a rig's telemetry; --record FILE.mcap records all of the rig's traffic
+    replay      publish a recording (MCAP) again, in real time (--speed) or as fast as possible
     query       plant info / reset, controller settings (solver switch between runs)
     report      (re)write plots, video and report of an output folder
     video       the MP4 of an output folder (or one frame as PNG with --at)
@@ -90,7 +91,7 @@ def _pair_options(p) -> None:
 
 
 def _service_parsers(sub) -> None:
-    from . import controller_service, monitor, plant_service, query
+    from . import controller_service, monitor, plant_service, query, replay
 
     d = sub.add_parser("demo", help="plant and controller as two processes over zenoh (lockstep), like run")
     add_run_options(d)
@@ -106,12 +107,17 @@ def _service_parsers(sub) -> None:
     add_run_options(pc)
     add_network_options(pc, "connect")
     controller_service.add_arguments(pc)
-    pm = sub.add_parser("monitor", help="watch a rig's telemetry")
+    pm = sub.add_parser("monitor", help="watch a rig's telemetry (--record FILE.mcap: record all its traffic)")
     add_network_options(pm, "connect")
     monitor.add_arguments(pm)
     pq = sub.add_parser("query", help="ask a rig: plant info / reset, controller config")
     add_network_options(pq, "connect")
     query.add_arguments(pq)
+    pr = sub.add_parser("replay", help="publish a recording of `monitor --record` again (monitors work on it)")
+    add_network_options(pr, "listen", rig_default=None,
+                        rig_help="publish as this rig (key expressions and the headers' rig field are "
+                                 "re-mapped; default: the recorded rig)")
+    replay.add_arguments(pr)
 
 
 def _view_parsers(sub) -> None:
@@ -327,7 +333,8 @@ def _compare(args: argparse.Namespace) -> int:
 
 
 _VIEWS = {"report": _report, "video": _video, "compare": _compare}
-_SERVICES = {"plant": "plant_service", "controller": "controller_service", "monitor": "monitor", "query": "query"}
+_SERVICES = {"plant": "plant_service", "controller": "controller_service", "monitor": "monitor", "query": "query",
+             "replay": "replay"}
 
 
 def _service(args: argparse.Namespace) -> int:

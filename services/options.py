@@ -101,12 +101,14 @@ class NetworkOptions:
         return "; ".join(parts) or "no endpoints"
 
 
-def add_network_options(p: argparse.ArgumentParser, role: str) -> None:
+def add_network_options(p: argparse.ArgumentParser, role: str, rig_default: str | None = DEFAULT_RIG,
+                        rig_help: str | None = None) -> None:
     """Add ``--rig --listen --connect --zenoh-config`` to ``p``.
 
     ``role`` ``"listen"`` (the plant) listens on ``tcp/127.0.0.1:7447`` by default,
     ``"connect"`` (controller, monitor, query) connects there by default."""
-    p.add_argument("--rig", default=DEFAULT_RIG, help=f"rig name in key expressions (default {DEFAULT_RIG})")
+    p.add_argument("--rig", default=rig_default,
+                   help=rig_help or f"rig name in key expressions (default {rig_default})")
     p.add_argument("--listen", action="append", metavar="ENDPOINT",
                    help="zenoh endpoint to listen on (repeatable), e.g. tcp/0.0.0.0:7447"
                         + (f" (default tcp/127.0.0.1:{DEFAULT_PORT})" if role == "listen" else ""))
