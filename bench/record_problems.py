@@ -41,18 +41,7 @@ if str(ROOT) not in sys.path:
 
 from bench import problemset  # noqa: E402
 from stack.config import config_from_dict  # noqa: E402
-from stack.controller import DualStageController  # noqa: E402
-from stack.experiment import (  # noqa: E402
-    ExperimentSpec,
-    Recorder,
-    controller_config,
-    n_ticks,
-    plant_config,
-    start_configuration,
-    summarize,
-)
-from stack.model import HandModel  # noqa: E402
-from stack.plant import Plant  # noqa: E402
+from stack.experiment import ExperimentSpec, controller_config, run_experiment  # noqa: E402
 from stack.solvers import BoxQP, LinearProgram  # noqa: E402
 
 COMMAND = "python -m bench.record_problems"
@@ -103,28 +92,28 @@ class RecordingSolver:
 
 
 def record_run(spec: ExperimentSpec, progress: bool = False):
-    """Run ``spec`` in process with recording proxies on both solvers.
+    """Run ``spec`` in process (:func:`stack.experiment.run_experiment`) with recording
+    proxies on both solvers.
 
-    Returns ``(lp_proxy, qp_proxy, summary)``; the loop is that of
-    :func:`stack.experiment.run_experiment`.
+    Returns ``(lp_proxy, qp_proxy, summary)``.
     """
-    cc = controller_config(spec)
-    plant = Plant(plant_config(spec))
-    model = HandModel(plant.config.urdf, armature=spec.armature)
-    ctrl = DualStageController(cc, model)
-    lp = ctrl.lp_solver = RecordingSolver(ctrl.lp_solver)
-    qp = ctrl.qp_solver = RecordingSolver(ctrl.qp_solver)
-    obs = plant.reset(start_configuration(spec, model))
-    rec = Recorder(n_ticks(spec))
-    for i in range(rec.n):
-        lp.tick = qp.tick = i
-        cmd, diag = ctrl.step(obs)
-        rec.record(obs, cmd.tau, diag.to_vector())
-        obs = plant.step(cmd)
-        if progress and i % 1000 == 0:
-            print(f"  t = {obs.t:5.1f} s  LPs {len(lp.problems):5d}  QPs {len(qp.problems):5d}",
-                  file=sys.stderr)
-    return lp, qp, summarize(spec, rec.series())
+    proxies: dict[str, RecordingSolver] = {}
+    dt = spec.controller.control_dt
+
+    def prepare(ctrl) -> None:
+        proxies["lp"] = ctrl.lp_solver = RecordingSolver(ctrl.lp_solver)
+        proxies["qp"] = ctrl.qp_solver = RecordingSolver(ctrl.qp_solver)
+        proxies["lp"].tick = proxies["qp"].tick = 0
+
+    def on_tick(t: float, rotation: float, gaits: int) -> None:
+        tick = round(t / dt)  # index of the next controller step
+        lp, qp = proxies["lp"], proxies["qp"]
+        lp.tick = qp.tick = tick
+        if progress and tick % 1000 == 1:
+            print(f"  t = {t:5.1f} s  LPs {len(lp.problems):5d}  QPs {len(qp.problems):5d}", file=sys.stderr)
+
+    result = run_experiment(spec, progress=on_tick, prepare=prepare)
+    return proxies["lp"], proxies["qp"], result.summary
 
 
 def windows(total: int, max_count: int, segments: int) -> list[tuple[int, int]]:

@@ -23,7 +23,6 @@ requested video could not be rendered (no headless OpenGL; the message names the
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
 import tomllib
@@ -35,7 +34,7 @@ from .options import DEFAULT_RIG, add_network_options, add_run_options
 
 
 def _info(args: argparse.Namespace) -> int:
-    from stack.experiment import initial_configuration
+    from stack.experiment import ExperimentSpec, start_configuration
     from stack.messages import TorqueCommand
     from stack.model import JOINT_NAMES, HandModel
     from stack.plant import ARMATURE, ObjectSpec, Plant, PlantConfig
@@ -43,9 +42,7 @@ def _info(args: argparse.Namespace) -> int:
     obj = ObjectSpec(shape=args.object)
     plant = Plant(PlantConfig(object=obj))
     model = HandModel(armature=ARMATURE)
-    az = np.arange(4) * math.pi / 2
-    targets = np.stack([0.065 * np.cos(az), 0.065 * np.sin(az), np.full(4, obj.half_height)], 1)
-    obs = plant.reset(initial_configuration(model, targets))
+    obs = plant.reset(start_configuration(ExperimentSpec(object=obj), model))
     for _ in range(500):
         obs = plant.step(TorqueCommand(obs.tick, model.kinematics(obs.q).gravity))
     kin = model.kinematics(obs.q)

@@ -182,12 +182,21 @@ class Recorder:
         return out
 
 
-def run_experiment(spec: ExperimentSpec, progress=None) -> RunResult:
-    """Run one closed-loop experiment in process (plant + controller in lockstep)."""
+def run_experiment(spec: ExperimentSpec, progress=None, prepare=None) -> RunResult:
+    """Run one closed-loop experiment in process (plant + controller in lockstep).
+
+    Args:
+        spec: What to run.
+        progress: Called after every tick as ``progress(t, rotation, gaits)``.
+        prepare: Called once with the controller before the first tick (e.g. to wrap its
+            solver objects for recording).
+    """
     cc = controller_config(spec)
     plant = Plant(plant_config(spec))
     model = HandModel(plant.config.urdf, armature=spec.armature)
     ctrl = DualStageController(cc, model)
+    if prepare is not None:
+        prepare(ctrl)
     obs = plant.reset(start_configuration(spec, model))
     rec = Recorder(n_ticks(spec))
     for _ in range(rec.n):
