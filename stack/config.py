@@ -176,6 +176,9 @@ class TaskConfig:
         omega: Rotation rate about world z [rad/s].
         rotate_delay: Time after grasp at which the rotation starts [s].
         gaits: Whether finger gaiting is enabled (False: the Fig. 5a baseline).
+        resume_delay: A controller that joins a running task
+            (:meth:`~stack.controller.DualStageController.join`) holds the object where it
+            is for this long before it resumes the rotation [s].
     """
 
     lift: float = 0.011
@@ -183,9 +186,10 @@ class TaskConfig:
     omega: float = 0.2
     rotate_delay: float = 1.5
     gaits: bool = True
+    resume_delay: float = 0.5
 
     def __post_init__(self) -> None:
-        _positive(self, "lift_time", "rotate_delay")
+        _positive(self, "lift_time", "rotate_delay", "resume_delay")
         _positive(self, "lift", allow_zero=True)
         if not math.isfinite(self.omega):
             raise ConfigError("TaskConfig.omega must be finite")

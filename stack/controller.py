@@ -9,6 +9,7 @@ known fingertip sphere, the object's pose and twist from "vision".
 Gait state machine (explicit, see :class:`Mode`)::
 
     APPROACH --all 4 fingers press for settle_time--> HOLD
+    APPROACH --joining a running task (join()), >= 3 fingers in contact--> HOLD (resumed)
     HOLD --Q < δ_Q, all 4 in contact, gaits on, held ≥ min_hold_time--> GAIT(k)
     GAIT(k) --Q̇* < δ after min_duration, or max_duration, and k in contact--> HOLD
     GAIT(k) --a holding finger loses contact--> HOLD (gait aborted, k presses back)
@@ -234,6 +235,22 @@ class DualStageController:
         self.gait_log: list[dict] = []
         self.q_ref: float | None = None
         self._gait_q_start = float("nan")
+        self.joining = False
+        self.resumed = False
+
+    def join(self) -> None:
+        """Resume a task that is already running instead of starting one (a restarted
+        controller, or one that lost track of the plant for a while).
+
+        The next :meth:`step` that sees ≥ 3 fingers in contact skips the approach and the
+        lift: it takes the object's *current* pose as the reference, holds it there for
+        ``task.resume_delay`` and then rotates about z at ``task.omega`` from the current
+        yaw on (the original reference is not known to a fresh controller). With fewer
+        than 3 contacts it runs the normal approach (re-grasp and lift from where the
+        object is).
+        """
+        self.reset()
+        self.joining = True
 
     # -------------------------------------------------------------- sensing
     def _contacts(self, obs: Observation, kin: HandKinematics) -> _Contacts:
@@ -285,6 +302,8 @@ class DualStageController:
         n_contact = int(c.in_contact.sum())
         times = {"kinematics": t_kin - t_start, "quality": 0.0, "lp": 0.0, "qp": 0.0}
 
+        if self.mode == Mode.APPROACH and self.joining and n_contact >= 3:
+            self._resume(obs, c)
         if self.mode == Mode.APPROACH:
             self._approach(obs, kin, c, tau)
             if self.mode == Mode.APPROACH:
@@ -435,6 +454,18 @@ class DualStageController:
             self.mode = Mode.HOLD
             self.hold_since = obs.t
             self.f_prev = (-c.normals * c.force[:, None]).reshape(12)
+
+    def _resume(self, obs: Observation, c: _Contacts) -> None:
+        """Join a running task (see :meth:`join`): hold the current pose, then rotate."""
+        tk = self.config.task
+        R0 = quat_to_matrix(*obs.object_quat)
+        self.trajectory = Trajectory(obs.object_pos, R0, 0.0, tk.lift_time, tk.omega, tk.resume_delay)
+        self.t_manip0 = obs.t
+        self.mode = Mode.HOLD
+        self.hold_since = obs.t
+        self.f_prev = (-c.normals * c.force[:, None] * c.in_contact[:, None]).reshape(12)
+        self.joining = False
+        self.resumed = True
 
     def _end_gait(self, t: float, kind: str, diag: Diagnostics, q: np.ndarray, c: _Contacts) -> None:
         b = self.breaking
