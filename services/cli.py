@@ -13,6 +13,8 @@ Subcommands:
     report      (re)write plots, video and report of an output folder
     video       the MP4 of an output folder (or one frame as PNG with --at)
     compare     several output folders side by side: one table, overlaid plots
+    tls-profile a zenoh config with mutual TLS and access control for plant / controller / monitor
+                (services/SECURITY.md)
 
 ``run`` and ``demo`` leave in their output folder: summary.json, timeseries.npz, spec.json,
 the plots (services.plots), video.mp4 (services.video; --no-plots / --no-video switch them
@@ -88,7 +90,7 @@ def _pair_options(p) -> None:
 
 
 def _service_parsers(sub) -> None:
-    from . import controller_service, monitor, plant_service, query, replay
+    from . import controller_service, monitor, plant_service, query, replay, security
 
     d = sub.add_parser("demo", help="plant and controller as two processes over zenoh (lockstep), like run")
     add_run_options(d)
@@ -115,6 +117,9 @@ def _service_parsers(sub) -> None:
                         rig_help="publish as this rig (key expressions and the headers' rig field are "
                                  "re-mapped; default: the recorded rig)")
     replay.add_arguments(pr)
+    ps = sub.add_parser("tls-profile", help="write a zenoh config (JSON5) with mutual TLS and access control for "
+                                            "a role, for --zenoh-config (services/SECURITY.md)")
+    security.add_arguments(ps)
 
 
 def _view_parsers(sub) -> None:
@@ -331,7 +336,7 @@ def _compare(args: argparse.Namespace) -> int:
 
 _VIEWS = {"report": _report, "video": _video, "compare": _compare}
 _SERVICES = {"plant": "plant_service", "controller": "controller_service", "monitor": "monitor", "query": "query",
-             "replay": "replay"}
+             "replay": "replay", "tls-profile": "security"}
 
 
 def _service(args: argparse.Namespace) -> int:

@@ -15,7 +15,10 @@ Key expressions (``<rig>``: see :func:`stack.codec.check_rig`; payloads: :mod:`s
 
 Sessions are never opened with zenoh's defaults (which listen on all interfaces and scout
 by multicast): :func:`zenoh_config` builds peer mode with explicit endpoints, multicast and
-gossip scouting off, a connect timeout and a short lease. Peers do not forward for one
+gossip scouting off, a connect timeout and a short lease. ``tls/`` (and ``quic/``) endpoints
+need their certificates in the configuration: use ``--zenoh-config`` with a profile of
+:mod:`services.security` (mutual TLS and access control; ``services/SECURITY.md``); a plain
+``tcp/`` listener off loopback is logged as a warning. Peers do not forward for one
 another: a monitor sees the telemetry of the process it is connected to (the plant's
 telemetry carries the controller's diagnostics).
 
@@ -146,9 +149,70 @@ def zenoh_config(options: NetworkOptions) -> zenoh.Config:
     for ep in listen + connect:
         if not isinstance(ep, str) or "/" not in ep:
             raise TransportError(f"bad zenoh endpoint {ep!r}: expected PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447")
+    _check_tls(cfg, listen, connect)
+    for ep in listen:
+        if _protocol(ep) in ("tcp", "udp", "ws") and not _is_loopback(ep):
+            log.warning("listening on %s without TLS: anyone who can reach it can command the rig; use a TLS "
+                        "profile across machines (services/SECURITY.md)", ep)
     cfg.insert_json5("listen/endpoints", json.dumps(listen))
     cfg.insert_json5("connect/endpoints", json.dumps(connect))
     return cfg
+
+
+#: Protocols that need certificates under ``transport.link.tls``.
+_TLS_PROTOCOLS = ("tls", "quic")
+
+
+def _protocol(endpoint: str) -> str:
+    return endpoint.split("/", 1)[0].lower()
+
+
+def _is_loopback(endpoint: str) -> bool:
+    """Whether a ``PROTOCOL/HOST:PORT`` endpoint's host is a loopback address."""
+    addr = endpoint.split("/", 1)[1].split("#", 1)[0].split("?", 1)[0]
+    host = addr[1:addr.index("]")] if addr.startswith("[") and "]" in addr else addr.rsplit(":", 1)[0]
+    return host == "localhost" or host == "::1" or host.startswith("127.")
+
+
+def _endpoint_settings(endpoint: str) -> set[str]:
+    """Keys set in an endpoint's own configuration (``tls/h:p#key=value;key=value``)."""
+    if "#" not in endpoint:
+        return set()
+    return {item.split("=", 1)[0] for item in endpoint.split("#", 1)[1].split(";") if "=" in item}
+
+
+def _check_tls(cfg: zenoh.Config, listen: list[str], connect: list[str]) -> None:
+    """TLS endpoints need their certificates configured: without a CA, zenoh would trust
+    the system's web CAs on connect; without a certificate, it fails late. See
+    :mod:`services.security` for profiles with mutual TLS and access control."""
+    def missing(ep: str, keys: tuple[str, ...]) -> list[str]:
+        own = _endpoint_settings(ep)
+        return [k for k in keys if k not in own and not _explicit(cfg, f"transport/link/tls/{k}")]
+
+    hint = "write a profile with `fingergait tls-profile` and pass it with --zenoh-config (services/SECURITY.md)"
+    for role, endpoints, keys in (("listen", listen, ("root_ca_certificate", "listen_certificate",
+                                                      "listen_private_key")),
+                                  ("connect", connect, ("root_ca_certificate",))):
+        for ep in endpoints:
+            if _protocol(ep) in _TLS_PROTOCOLS:
+                absent = missing(ep, keys)
+                if absent:
+                    raise TransportError(f"{role} endpoint {ep} needs transport.link.tls."
+                                         f"{', transport.link.tls.'.join(absent)}; {hint}")
+
+
+def _check_acl_rig(cfg: zenoh.Config, rig: str, options: NetworkOptions) -> None:
+    """An access control list that covers fingergait key expressions of other rigs only
+    (a profile written for another ``--rig``) would silently drop everything."""
+    acl = json.loads(cfg.get_json("access_control"))
+    if not (isinstance(acl, dict) and acl.get("enabled") and acl.get("default_permission") == "deny"):
+        return
+    keys = [k for r in acl.get("rules") or [] for k in r.get("key_exprs") or []]
+    ours = [k for k in keys if k.startswith(f"{PREFIX}/")]
+    if ours and len(ours) == len(keys) and not any(k.startswith(f"{PREFIX}/{rig}/") for k in ours):
+        rigs = sorted({k.split("/")[1] for k in ours})
+        raise TransportError(f"the access control of {options.config_file} covers rig {', '.join(rigs)}, not {rig}: "
+                             f"start with --rig {rigs[0]} or write the profile with --rig {rig}")
 
 
 def loopback(port: int, role: str) -> NetworkOptions:
@@ -328,6 +392,7 @@ class Node:
         self.process = process
         self.options = options
         cfg = zenoh_config(options)
+        _check_acl_rig(cfg, rig, options)
         try:
             self.session = zenoh.open(cfg)
         except zenoh.ZError as exc:

@@ -132,3 +132,33 @@ def test_pub_sub_query_and_liveliness_on_loopback():
     gone = a.presence("controller")
     assert not gone.alive.wait(0.2)  # history: the controller's token is gone
     assert a.close(5.0) and a.close(5.0)  # closing twice is fine
+
+
+def test_tls_endpoints_need_certificates_and_open_tcp_listeners_are_warned(tmp_path, caplog):
+    import logging
+
+    with pytest.raises(TransportError, match=r"listen endpoint tls/127.0.0.1:7447 needs .*listen_certificate"):
+        zenoh_config(NetworkOptions(listen=("tls/127.0.0.1:7447",)))
+    with pytest.raises(TransportError, match=r"root_ca_certificate; write a profile with `fingergait tls-profile`"):
+        zenoh_config(NetworkOptions(connect=("tls/10.0.0.2:7447",)))
+    path = write(tmp_path, '{mode: "peer", scouting: {multicast: {enabled: false}}, connect: {endpoints: '
+                           '["tls/10.0.0.2:7447"]}, transport: {link: {tls: {root_ca_certificate: "/x/ca.pem"}}}}')
+    assert cfg_value(zenoh_config(NetworkOptions(config_file=path)), "connect/endpoints") == ["tls/10.0.0.2:7447"]
+    zenoh_config(NetworkOptions(connect=("tls/10.0.0.2:7447#root_ca_certificate=/x/ca.pem",)))  # endpoint's own
+    with caplog.at_level(logging.WARNING, logger="services.transport"):
+        zenoh_config(NetworkOptions(listen=("tcp/0.0.0.0:7447",)))
+        zenoh_config(NetworkOptions(listen=("tcp/127.0.0.1:7447", "tcp/[::1]:7448", "tcp/localhost:7449")))
+    warned = [r.getMessage() for r in caplog.records if r.name == "services.transport"]
+    assert len(warned) == 1 and "listening on tcp/0.0.0.0:7447 without TLS" in warned[0], warned
+
+
+def test_a_default_deny_acl_for_another_rig_is_refused(tmp_path):
+    path = write(tmp_path, '{mode: "peer", scouting: {multicast: {enabled: false}}, listen: {endpoints: '
+                           '["tcp/127.0.0.1:0"]}, access_control: {enabled: true, default_permission: "deny", '
+                           'rules: [{id: "r", permission: "allow", messages: ["put"], key_exprs: '
+                           '["fingergait/rig0/controller/command"]}], subjects: [{id: "s"}], '
+                           'policies: [{rules: ["r"], subjects: ["s"]}]}}')
+    with pytest.raises(TransportError, match="covers rig rig0, not rig1: start with --rig rig0"):
+        Node("rig1", "plant", NetworkOptions(config_file=path))
+    node = Node("rig0", "plant", NetworkOptions(config_file=path))
+    assert node.close(5.0)
