@@ -6,6 +6,8 @@
     .venv/bin/python -m bench.run --quick -- -k lp    # extra arguments after -- go to pytest
     .venv/bin/python -m bench.run --sweep [--quick]   # the closed-loop sweep instead (bench/sweep.py)
                                                       # -> bench/results/sweep[-quick].{json,md}
+    .venv/bin/python -m bench.run --load [--quick]    # the load benchmark instead (bench/load.py: monitors
+                                                      # on / off, realtime soak) -> bench/results/load[-quick].{json,md}
 
 It runs ``pytest bench/test_bench_solvers.py --benchmark-json ...`` in a child process
 (same interpreter, working directory the repository root), then writes
@@ -20,6 +22,8 @@ It runs ``pytest bench/test_bench_solvers.py --benchmark-json ...`` in a child p
 runs :func:`bench.sweep.main` instead (solver × control rate × transport closed loops;
 ``--quick``, ``--duration``, ``--out``, ``--report-only`` are handed over, arguments after
 ``--`` too, e.g. ``-- --solvers piqp --transports realtime``) and returns its exit code.
+With ``--load`` it runs :func:`bench.load.main` the same way (``--quick``, ``--duration``
+= simulated s per monitor run, ``--out``, ``--report-only``; e.g. ``-- --soak-seconds 120``).
 """
 
 from __future__ import annotations
@@ -254,7 +258,7 @@ def markdown(output: dict, mode: str, command: str) -> str:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(
         prog="bench.run", description=__doc__.split("\n")[0],
-        epilog="Arguments after -- are passed to pytest (with --sweep: to bench.sweep).")
+        epilog="Arguments after -- are passed to pytest (with --sweep / --load: to bench.sweep / bench.load).")
     p.add_argument("--quick", action="store_true",
                    help=f"smoke version ({QUICK['problems']} problems, {QUICK['duration']:g} s loops)")
     p.add_argument("--problems", type=int, default=None, help="problems per stream (0: all)")
@@ -266,22 +270,30 @@ def main(argv=None) -> int:
     p.add_argument("--sweep", action="store_true",
                    help="run the closed-loop sweep (bench/sweep.py: solver × rate × transport) instead; "
                         "arguments after -- go to bench.sweep")
+    p.add_argument("--load", action="store_true",
+                   help="run the load benchmark (bench/load.py: monitors on / off, realtime soak) instead; "
+                        "arguments after -- go to bench.load")
     argv = list(sys.argv[1:] if argv is None else argv)
     extra: list[str] = []
     if "--" in argv:
         k = argv.index("--")
         argv, extra = argv[:k], argv[k + 1:]
     args = p.parse_args(argv)
-    if args.sweep:
-        from bench import sweep
+    if args.sweep and args.load:
+        p.error("--sweep and --load are exclusive")
+    if args.sweep or args.load:
+        if args.sweep:
+            from bench import sweep as target
+        else:
+            from bench import load as target
 
         if args.problems is not None:
-            p.error("--problems does not apply to --sweep")
-        sweep_argv = (["--quick"] if args.quick else []) + \
+            p.error(f"--problems does not apply to --{'sweep' if args.sweep else 'load'}")
+        sub_argv = (["--quick"] if args.quick else []) + \
             (["--duration", repr(args.duration)] if args.duration is not None else []) + \
             (["--out", str(args.out)] if args.out is not None else []) + \
             (["--report-only", str(args.report_only)] if args.report_only is not None else [])
-        return sweep.main(sweep_argv + extra)
+        return target.main(sub_argv + extra)
     if args.report_only is not None:
         output = json.loads(args.report_only.read_text())
         info = output.get("fingergait", {})
