@@ -9,9 +9,39 @@ tick (the lockstep plant re-publishes while waiting) is answered with the cached
 so the controller steps once per tick. A new epoch (plant reset) starts a new
 controller, with the solver chosen through ``controller/config?solver=NAME`` if any.
 
-It exits with 0 when the plant announces the end of the run (EVENT ``RUN_END``), with 1
-when the plant goes away or aborts first, or when no observation arrives within
-``peer_timeout`` at the start / ``idle_timeout`` during a run.
+Faults:
+
+* **Joining a running task.** A run that starts at a tick ≠ 0 (this controller was
+  restarted, or the plant came back after this controller forgot its run) gets a fresh
+  :class:`~stack.controller.DualStageController` that :meth:`joins
+  <stack.controller.DualStageController.join>` it: with ≥ 3 fingers in contact it skips
+  approach and lift, holds the object where it is for ``task.resume_delay`` and resumes
+  rotating. The same happens within a run when the observation tick jumps by more than
+  ``resync_gap`` ticks (default 25 = 50 ms at 500 Hz: this controller was frozen or cut
+  off, its integrators and gait state are stale). Each is counted as a resync.
+* **The plant goes away** (its liveliness token disappears: killed, or frozen longer than
+  the zenoh lease): the controller logs it, forgets the run and waits idle (blocking
+  timed waits of :data:`_IDLE_WAIT`, no busy loop) for a plant to come back, up to
+  ``plant_return_timeout`` (default: unbounded). A plant that starts at tick 0 starts a
+  new run; one that resumes at a later tick (a frozen plant continued) is joined.
+* **Timeouts.** ``peer_timeout``: no observation at all since the start.
+  ``idle_timeout``: a plant is present (its token is there) but sends no observation
+  for this long — measured from the last observation, or from the plant's return. A
+  plant that is gone is waited for (``plant_return_timeout``), not timed out by
+  ``idle_timeout``.
+
+Telemetry (every answered tick, DROP) carries the controller's diagnostics and its
+counters: all numeric entries of the controller's ``counters`` (``lp_fail``,
+``qp_fail``, ``lp_repaired``, ``gaits``, ``gait_aborts``, ...; integer ones summed over
+the controllers of one run, i.e. across resyncs, other numbers from the current one) and the service's (``rejected``,
+``stale``, ``duplicates``, ``resyncs``, ``answered``), as far as the wire format has
+fields for them (:data:`stack.codec.TRANSPORT_FIELDS`); all of them are in the
+``controller/config`` reply (``counters``).
+
+It exits with 0 when the plant announces the end of the run (EVENT ``RUN_END``; with
+``serve`` it forgets the run and serves the next one instead), with 1 when the plant
+aborts (``RUN_ABORT``), when a timeout above expires, and with 130 / 143 on SIGINT /
+SIGTERM.
 """
 
 from __future__ import annotations
@@ -21,7 +51,9 @@ import dataclasses
 import gc
 import logging
 import math
+import numbers
 import time
+from collections import Counter
 from dataclasses import dataclass
 
 from stack import codec
@@ -31,11 +63,16 @@ from stack.controller import DualStageController
 from stack.experiment import ExperimentSpec, controller_config, plant_config
 from stack.model import HandModel
 
-from .figures import Rejections
+from .figures import Rejections, not_on_wire, wire_fields
 from .options import spec_fingerprint
 from .transport import Node, ReceiveTimeout, TransportError
 
 log = logging.getLogger("fingergait.controller")
+
+#: Longest single wait for an observation during a run [s] (queries, events in between).
+_RUN_WAIT = 0.05
+#: Longest single wait while no run is going (no plant, or none yet) [s]: idle CPU stays ~0.
+_IDLE_WAIT = 0.1
 
 
 @dataclass(frozen=True)
@@ -44,15 +81,22 @@ class ControllerOptions:
 
     Attributes:
         mode: ``"lockstep"`` (commands reliable, BLOCK) or ``"realtime"`` (DROP).
-        peer_timeout: Wait for the first observation.
-        idle_timeout: Longest gap between observations during a run.
-        serve: Keep serving after the end of a run (until interrupted or the plant goes away).
+        peer_timeout: Wait for the first observation after the start.
+        idle_timeout: Longest gap between observations while a plant is present (its
+            liveliness token is there).
+        serve: Keep serving after the end of a run (until interrupted).
+        resync_gap: An observation more than this many ticks after the last answered one
+            makes a fresh controller join the running task [ticks].
+        plant_return_timeout: How long a plant that went away is waited for (``None``:
+            unbounded).
     """
 
     mode: str = "lockstep"
     peer_timeout: float = 30.0
     idle_timeout: float = 30.0
     serve: bool = False
+    resync_gap: int = 25
+    plant_return_timeout: float | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in ("lockstep", "realtime"):
@@ -61,6 +105,11 @@ class ControllerOptions:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be > 0 [s], got {v}")
+        if not (isinstance(self.resync_gap, int) and self.resync_gap >= 1):
+            raise ValueError(f"resync_gap must be an integer >= 1 [ticks], got {self.resync_gap!r}")
+        v = self.plant_return_timeout
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise ValueError(f"plant_return_timeout must be > 0 [s] or None (unbounded), got {v}")
 
 
 class ControllerService:
@@ -88,11 +137,18 @@ class ControllerService:
         self.stale = 0
         self.duplicates = 0
         self.answered = 0
+        self.resyncs = 0
         self.controller: DualStageController | None = None
         self.epoch = -1
         self.last_tick = -1
         self._cached: bytes | None = None
+        self._retired: Counter = Counter()  # counters of this run's controllers replaced by a resync
+        self._ran = False
         node.announce()
+        counters = self.counters()
+        log.info("telemetry carries the counters %s; only in the controller/config reply: %s and those of the "
+                 "controller (lp_fail, qp_fail, gaits, ...) not named in stack.codec.TRANSPORT_FIELDS",
+                 ", ".join(wire_fields(counters)), ", ".join(not_on_wire(counters)) or "nothing")
 
     # ------------------------------------------------------------------ queries
     def settings(self) -> dict:
@@ -101,7 +157,24 @@ class ControllerService:
                 "next_solver": self.next_solver, "control_dt": self.config.control_dt,
                 "fingerprint": self.fingerprint, "epoch": self.epoch, "last_tick": self.last_tick,
                 "answered": self.answered, "rejected": self.rejected.total, "stale": self.stale,
-                "duplicates": self.duplicates, "solvers": ["proxsuite", "piqp", "exact"]}
+                "duplicates": self.duplicates, "resyncs": self.resyncs, "resync_gap": self.opt.resync_gap,
+                "running": self.controller is not None, "plant_present": self.plant.alive.is_set(),
+                "counters": self.counters(), "solvers": ["proxsuite", "piqp", "exact"]}
+
+    def counters(self) -> dict:
+        """The telemetry counters (see the module docstring): the controller's numeric
+        ``counters`` (integer ones summed over this run's controllers, i.e. across resyncs;
+        other numbers, e.g. times, of the current controller), then the service's."""
+        total = dict(self._retired)
+        if self.controller is not None:
+            for k, v in self.controller.counters.items():
+                if _is_count(v):
+                    total[k] = total.get(k, 0) + int(v)
+                elif isinstance(v, numbers.Real):
+                    total[k] = float(v)
+        return {**total, "rejected": self.rejected.total, "stale": self.stale, "duplicates": self.duplicates,
+                "resyncs": self.resyncs, "answered": self.answered,
+                "realtime": 1.0 if self.opt.mode == "realtime" else 0.0}
 
     def serve_queries(self) -> None:
         while (req := self.config_queries.get(0)) is not None:
@@ -128,34 +201,77 @@ class ControllerService:
         gc.freeze()  # long-lived objects out of the collector's way: shorter pauses in the loop
         start = time.monotonic()
         last_obs = start
+        lost_since: float | None = None  # when the plant went away (None: not waiting for one)
         while True:
             self.serve_queries()
             end = self._event()
             if end is not None:
-                if end == Event.RUN_END and self.opt.serve:
-                    log.info("run ended; serving the next one")
-                else:
-                    return self._finish(end)
-            items = self.observations.drain(0.05)
+                code = self._on_event(end)
+                if code is not None:
+                    return code
+            idle = lost_since is not None or self.controller is None
+            items = self.observations.drain(_IDLE_WAIT if idle else _RUN_WAIT)
             now = time.monotonic()
-            if not items:
-                if self.plant.gone.is_set():
+            if items:
+                last_obs = now
+                if lost_since is not None:
+                    log.info("observations again after %.1f s without a plant", now - lost_since)
+                    lost_since = None
+                newest = self._newest_valid(items)
+                if newest is not None:
+                    self.handle(newest)
+                continue
+            if self.plant.gone.is_set():
+                if lost_since is None:
                     end = self._event(wait=1.0)  # the end-of-run event may trail the token's removal
                     if end is not None:
-                        return self._finish(end)
-                    raise TransportError(f"the plant went away (liveliness token {self.plant.key} disappeared) "
-                                         "before the end of the run")
-                if self.epoch < 0 and now - start > self.opt.peer_timeout:
-                    raise ReceiveTimeout(f"no observation from plant on {self.keys.observation} within "
-                                         f"{self.opt.peer_timeout:g} s; {self.node.hint('plant')}")
-                if self.epoch >= 0 and now - last_obs > self.opt.idle_timeout:
-                    raise ReceiveTimeout(f"no observation from plant on {self.keys.observation} for "
-                                         f"{self.opt.idle_timeout:g} s during the run; {self.node.hint('plant')}")
+                        code = self._on_event(end)
+                        if code is not None:
+                            return code
+                    self._plant_lost()
+                    lost_since = time.monotonic()
+                elif (self.opt.plant_return_timeout is not None
+                      and now - lost_since > self.opt.plant_return_timeout):
+                    raise ReceiveTimeout(f"the plant went away and none came back within "
+                                         f"{self.opt.plant_return_timeout:g} s (--plant-return-timeout); "
+                                         f"{self.node.hint('plant')}")
                 continue
-            last_obs = now
-            newest = self._newest_valid(items)
-            if newest is not None:
-                self.handle(newest)
+            if lost_since is not None:  # its token is back, its observations are not (yet)
+                log.info("a plant is present again (after %.1f s); waiting for its observations", now - lost_since)
+                lost_since = None
+                last_obs = now
+                continue
+            if not self._ran and now - start > self.opt.peer_timeout:
+                raise ReceiveTimeout(f"no observation from plant on {self.keys.observation} within "
+                                     f"{self.opt.peer_timeout:g} s; {self.node.hint('plant')}")
+            if self._ran and now - last_obs > self.opt.idle_timeout:
+                raise ReceiveTimeout(f"no observation from plant on {self.keys.observation} for "
+                                     f"{self.opt.idle_timeout:g} s while the plant is present; "
+                                     f"{self.node.hint('plant')}")
+
+    def _on_event(self, event: Event) -> int | None:
+        """Exit code for an end-of-run event, or ``None`` to go on (``serve``)."""
+        if event == Event.RUN_END and self.opt.serve:
+            log.info("run %d ended (%d commands sent); serving the next one", self.epoch, self.answered)
+            self._forget_run()
+            return None
+        return self._finish(event)
+
+    def _plant_lost(self) -> None:
+        was = f"run {self.epoch} at tick {self.last_tick}" if self.controller is not None else "no run"
+        log.warning("the plant went away (liveliness token %s disappeared; %s); forgetting the run and waiting for a "
+                    "plant (%s)", self.plant.key, was,
+                    "unbounded" if self.opt.plant_return_timeout is None
+                    else f"up to {self.opt.plant_return_timeout:g} s")
+        self._forget_run()
+
+    def _forget_run(self) -> None:
+        """No run: the next observation starts one (tick 0) or joins one (tick > 0)."""
+        self.controller = None
+        self.epoch = -1
+        self.last_tick = -1
+        self._cached = None
+        self._retired = Counter()
 
     def _event(self, wait: float = 0.0) -> Event | None:
         item = self.events.get(wait)
@@ -202,35 +318,65 @@ class ControllerService:
             if self._cached is not None:
                 self.pub_cmd.put(self._cached)
             return
+        elif h.tick - self.last_tick > self.opt.resync_gap:
+            self._resync(h.tick)
         cmd, diag = self.controller.step(msg.observation)
         v = diag.to_vector()
         self._cached = codec.encode_command(cmd, v, self.rig, sim_time=h.sim_time, epoch=h.epoch)
         self.pub_cmd.put(self._cached)
         self.last_tick = h.tick
         self.answered += 1
-        self.pub_tel.put(codec.encode_telemetry(
-            v, {"rejected": self.rejected.total, "stale": self.stale,
-                "realtime": 1.0 if self.opt.mode == "realtime" else 0.0},
-            self.rig, tick=h.tick, sim_time=h.sim_time, epoch=h.epoch))
+        self.pub_tel.put(codec.encode_telemetry(v, wire_fields(self.counters()), self.rig, tick=h.tick,
+                                                sim_time=h.sim_time, epoch=h.epoch))
 
     def _new_run(self, epoch: int, tick: int) -> None:
         self.solver = self.next_solver
-        cfg = dataclasses.replace(self.config, solver=self.solver)
-        self.controller = DualStageController(cfg, self.model)
+        self.controller = DualStageController(dataclasses.replace(self.config, solver=self.solver), self.model)
         self.epoch = epoch
         self.last_tick = -1
         self._cached = None
-        if tick != 0:
-            log.warning("joined run %d at tick %d (not from its start)", epoch, tick)
+        self._retired = Counter()
+        self._ran = True
         log.info("run %d: controller with solver %s", epoch, self.solver)
+        if tick != 0:
+            self.controller.join()
+            self.resyncs += 1
+            log.warning("joined run %d at tick %d (not from its start): resuming the running task (resync %d)",
+                        epoch, tick, self.resyncs)
+
+    def _resync(self, tick: int) -> None:
+        """A fresh controller joins the running task (the observation tick jumped)."""
+        gap = tick - self.last_tick
+        self._retired.update({k: int(v) for k, v in self.controller.counters.items() if _is_count(v)})
+        self.controller = DualStageController(dataclasses.replace(self.config, solver=self.solver), self.model)
+        self.controller.join()
+        self.resyncs += 1
+        self._cached = None
+        log.warning("observation tick jumped from %d to %d (%d ticks > resync gap %d: this controller was frozen or "
+                    "cut off, its state is stale); a fresh controller joins the running task (resync %d)",
+                    self.last_tick, tick, gap, self.opt.resync_gap, self.resyncs)
+
+
+def _is_count(v) -> bool:
+    """An integer counter (bool counts as 0/1)."""
+    return isinstance(v, numbers.Integral)
 
 
 # ---------------------------------------------------------------------- command line
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep")
     p.add_argument("--peer-timeout", type=float, default=30.0, help="wait for the first observation [s]")
-    p.add_argument("--idle-timeout", type=float, default=30.0, help="longest gap between observations [s]")
-    p.add_argument("--serve", action="store_true", help="keep serving after the end of a run")
+    p.add_argument("--idle-timeout", type=float, default=30.0,
+                   help="longest gap between observations while a plant is present (its liveliness token is "
+                        "there) [s] (default 30); a plant that went away is waited for instead "
+                        "(--plant-return-timeout)")
+    p.add_argument("--plant-return-timeout", type=float, default=None,
+                   help="after the plant went away (killed, or frozen longer than the zenoh lease) wait this long "
+                        "for a plant to come back [s] (default: unbounded); meanwhile the controller idles")
+    p.add_argument("--resync-gap", type=int, default=25,
+                   help="an observation more than this many ticks after the last answered one (this controller "
+                        "was frozen or cut off) makes a fresh controller join the running task [ticks] (default 25)")
+    p.add_argument("--serve", action="store_true", help="keep serving after the end of a run (next plant / reset)")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -242,7 +388,8 @@ def main(args: argparse.Namespace) -> int:
     install()
     spec = build_spec(args)
     options = ControllerOptions(mode=args.mode, peer_timeout=args.peer_timeout, idle_timeout=args.idle_timeout,
-                                serve=args.serve)
+                                serve=args.serve, resync_gap=args.resync_gap,
+                                plant_return_timeout=args.plant_return_timeout)
     node = Node(args.rig, "controller", network_options(args))
     try:
         service = ControllerService(spec, options, node)

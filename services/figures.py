@@ -3,6 +3,10 @@
 Counted on the receiving side. ``rejected`` are messages that failed decoding
 (:class:`stack.codec.CodecError`, by reason); ``stale`` are valid messages out of order
 (old/duplicate tick or another run's epoch). Each rejection reason is logged once.
+
+Telemetry messages carry only the counters that have a field in the wire format
+(:data:`stack.codec.TRANSPORT_FIELDS`); :meth:`TransportFigures.counters` has them all (the
+``plant/info`` reply and the summary).
 """
 
 from __future__ import annotations
@@ -12,6 +16,8 @@ from collections import Counter
 
 import numpy as np
 
+from stack.codec import TRANSPORT_FIELDS
+
 
 def percentiles_us(samples_s) -> dict:
     """``{"p50", "p99", "max"}`` of samples given in [s], in [µs] (NaN when empty)."""
@@ -19,6 +25,17 @@ def percentiles_us(samples_s) -> dict:
     if a.size == 0:
         return {"p50": float("nan"), "p99": float("nan"), "max": float("nan")}
     return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+
+
+def wire_fields(counters: dict) -> dict:
+    """The entries of ``counters`` that a telemetry message can carry (those named in
+    :data:`stack.codec.TRANSPORT_FIELDS`); see :func:`not_on_wire` for the rest."""
+    return {k: v for k, v in counters.items() if k in TRANSPORT_FIELDS}
+
+
+def not_on_wire(counters: dict) -> list[str]:
+    """Names of ``counters`` that telemetry cannot carry (no field in the wire format)."""
+    return sorted(set(counters) - set(TRANSPORT_FIELDS))
 
 
 class Rejections:
@@ -52,9 +69,18 @@ class TransportFigures:
         compute: Controller compute time of the same commands (diagnostics ``tick_s``) [s].
         period: Plant loop periods (one tick, wall clock) [s].
         late_ticks, held_ticks, safe_hold_ticks: Realtime: ticks without a command in time,
-            of which with the previous command / in safe hold.
+            of which with the previous command / in safe hold (position hold or release).
+        release_ticks: Realtime: safe-hold ticks after ``hold_time`` (release ramp or released).
+        safe_hold_episodes: Realtime: safe holds started (each ends with a command).
+        nonfinite_ticks: Ticks whose torques were not finite (damping only was applied).
+        controller_joins: Times the controller's liveliness token appeared (1 for an
+            undisturbed run; each restart or reconnection adds one).
+        safe_holds: Realtime: one dict per finished safe-hold episode (``from_tick``,
+            ``ticks``, ``periods_after_fresh``, ``newest_command_tick``, ``released``,
+            ``object_moved_m`` [m], ``object_turned_rad`` [rad]).
         max_late_streak: Realtime: longest run of consecutive late ticks.
-        max_command_age: Realtime: largest age of the applied command on a late tick [ticks].
+        max_command_age: Realtime: largest age of the applied command on a late tick, i.e.
+            the most control periods without a command [ticks].
         late_arrivals: Commands that arrived after their tick's deadline.
         stale: Valid commands dropped as old, duplicate or of another epoch.
         overruns: Realtime: ticks that started more than one period after their deadline
@@ -72,6 +98,11 @@ class TransportFigures:
         self.late_ticks = 0
         self.held_ticks = 0
         self.safe_hold_ticks = 0
+        self.release_ticks = 0
+        self.safe_hold_episodes = 0
+        self.nonfinite_ticks = 0
+        self.controller_joins = 0
+        self.safe_holds: list[dict] = []
         self.max_late_streak = 0
         self.max_command_age = 0
         self.late_arrivals = 0
@@ -86,11 +117,19 @@ class TransportFigures:
         self.rtt.append(rtt)
         self.compute.append(compute)
 
-    def telemetry(self) -> dict:
-        """Current values in the :data:`stack.codec.TRANSPORT_FIELDS` layout."""
+    def counters(self) -> dict:
+        """All current counters (numbers; ``plant/info`` and :meth:`telemetry`)."""
         return {"rtt_s": self.last_rtt, "late_ticks": self.late_ticks, "held_ticks": self.held_ticks,
-                "safe_hold_ticks": self.safe_hold_ticks, "rejected": self.rejected.total, "stale": self.stale,
-                "overruns": self.overruns, "realtime": 1.0 if self.mode == "realtime" else 0.0}
+                "safe_hold_ticks": self.safe_hold_ticks, "release_ticks": self.release_ticks,
+                "safe_hold_episodes": self.safe_hold_episodes, "nonfinite_ticks": self.nonfinite_ticks,
+                "max_command_age": self.max_command_age, "max_late_streak": self.max_late_streak,
+                "controller_joins": self.controller_joins, "late_arrivals": self.late_arrivals,
+                "rejected": self.rejected.total, "stale": self.stale, "overruns": self.overruns,
+                "resends": self.resends, "realtime": 1.0 if self.mode == "realtime" else 0.0}
+
+    def telemetry(self) -> dict:
+        """The counters that telemetry carries (:func:`wire_fields`)."""
+        return wire_fields(self.counters())
 
     def summary(self) -> dict:
         """The ``transport`` section of the run summary (times in µs)."""
@@ -107,6 +146,11 @@ class TransportFigures:
             "late_ticks": self.late_ticks,
             "held_ticks": self.held_ticks,
             "safe_hold_ticks": self.safe_hold_ticks,
+            "release_ticks": self.release_ticks,
+            "safe_hold_episodes": self.safe_hold_episodes,
+            "nonfinite_ticks": self.nonfinite_ticks,
+            "controller_joins": self.controller_joins,
+            "safe_holds": list(self.safe_holds),
             "max_late_streak": self.max_late_streak,
             "max_command_age": self.max_command_age,
             "late_arrivals": self.late_arrivals,

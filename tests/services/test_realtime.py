@@ -8,6 +8,8 @@ import re
 
 import numpy as np
 
+from services.late_policy import STATES
+
 from .conftest import endpoint, free_port
 
 RIG = "realtime-t"
@@ -42,6 +44,13 @@ def test_realtime_run_holds_the_object_and_a_monitor_sees_it(spawn, tmp_path):
     assert t["rejected"]["total"] == 0
     assert t["round_trip_us"]["p50"] > 0 and t["commands"] >= len(series["t"]) - t["late_ticks"]
     assert np.isnan(series["round_trip_s"][series["late"]]).all()
+    # the per-tick command state agrees with the counters; no fault, so no release
+    state = series["command_state"]
+    assert ((state != STATES["fresh"]) == series["late"]).all()
+    assert (state == STATES["held"]).sum() == t["held_ticks"] and t["release_ticks"] == 0
+    assert t["safe_hold_episodes"] == len(t["safe_holds"]) and sum(h["ticks"] for h in t["safe_holds"]) == t[
+        "safe_hold_ticks"]
+    assert t["controller_joins"] == 1 and t["nonfinite_ticks"] == 0 and np.isfinite(series["tau"]).all()
 
     lines = [json.loads(line) for line in monitor.stdout.splitlines() if line.strip()]
     assert len(lines) >= 10, monitor.stderr
