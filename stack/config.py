@@ -1,14 +1,19 @@
 """Typed controller configuration with the paper's defaults (Sec. 6.2).
 
-Every field is documented with its unit. :func:`load_config` reads a TOML file or dict;
-an unknown key, a wrong type or an out-of-range value raises :class:`ConfigError` naming
-the field and what is allowed. Nothing is silently defaulted.
+Every field is documented with its unit and declares its valid range (or valid names)
+in its dataclass metadata (:func:`spec_field`); :func:`check_fields` validates a
+dataclass against them on construction, so a direct ``GaitConfig(sigma=-1)`` fails like
+a TOML file does. :func:`load_config` reads a TOML file or dict; an unknown key, a wrong
+type, a non-finite or out-of-range value raises :class:`ConfigError` naming the field
+and the valid range / valid names. Nothing is silently defaulted. The plant and
+experiment specs (:mod:`stack.plant`, :mod:`stack.experiment`) use the same checks.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import tomllib
 import typing
 from dataclasses import dataclass, field
@@ -16,17 +21,138 @@ from pathlib import Path
 
 
 class ConfigError(ValueError):
-    """Invalid configuration: the message names the field."""
+    """Invalid configuration: the message names the field and what is allowed."""
 
 
-def _positive(obj, *names: str, allow_zero: bool = False) -> None:
-    for name in names:
-        v = getattr(obj, name)
-        values = v if isinstance(v, tuple) else (v,)
-        for x in values:
-            if not math.isfinite(x) or (x < 0 if allow_zero else x <= 0):
-                rng = "≥ 0" if allow_zero else "> 0"
-                raise ConfigError(f"{type(obj).__name__}.{name} must be finite and {rng}, got {v!r}")
+@dataclass(frozen=True)
+class Range:
+    """A numeric interval; ``str`` gives it in interval notation, e.g. ``(0, inf)``."""
+
+    lo: float = -math.inf
+    hi: float = math.inf
+    lo_closed: bool = False
+    hi_closed: bool = False
+
+    def __contains__(self, x: float) -> bool:
+        lo_ok = x >= self.lo if self.lo_closed else x > self.lo
+        hi_ok = x <= self.hi if self.hi_closed else x < self.hi
+        return lo_ok and hi_ok
+
+    def __str__(self) -> str:
+        return (f"{'[' if self.lo_closed else '('}{self.lo:g}, {self.hi:g}"
+                f"{']' if self.hi_closed else ')'}")
+
+
+#: Common ranges.
+POSITIVE = Range(0.0)
+NON_NEGATIVE = Range(0.0, lo_closed=True)
+NEGATIVE = Range(hi=0.0)
+FINITE = Range()
+UNIT_OPEN = Range(0.0, 1.0)
+COUNT = Range(1, lo_closed=True)  # integers ≥ 1
+INDEX = Range(0, lo_closed=True)  # integers ≥ 0
+
+
+def spec_field(default=dataclasses.MISSING, valid: Range | tuple | None = None, *, length: int | None = None,
+               default_factory=dataclasses.MISSING):
+    """A dataclass field with its valid range (:class:`Range`, numbers) or valid values
+    (a tuple, or a function returning them, for strings/integers) and, for
+    variable-length tuples, the required length."""
+    meta = {"valid": valid, "length": length}
+    if default_factory is not dataclasses.MISSING:
+        return field(default_factory=default_factory, metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, numbers.Real) and not isinstance(v, bool)
+
+
+def _allowed(hint, valid) -> str:
+    """Human text of what a field accepts."""
+    if callable(valid):
+        valid = tuple(valid())
+    origin = typing.get_origin(hint)
+    args = typing.get_args(hint)
+    if isinstance(valid, tuple):
+        return f"one of {list(valid)}"
+    rng = f" in {valid}" if valid is not None else ""
+    if origin is tuple:
+        n = "" if args[-1] is Ellipsis else f"{len(args)} "
+        return f"a list of {n}finite numbers, each{rng or ' finite'}"
+    if hint is bool:
+        return "true or false"
+    if hint is int:
+        return f"an integer{rng}"
+    if hint is str:
+        return "a string"
+    if type(None) in args:
+        return f"null or a finite number{rng}"
+    return f"a finite number{rng}"
+
+
+_HINTS: dict[type, dict] = {}
+
+
+def check_fields(obj) -> None:
+    """Validate every field of the dataclass ``obj`` against its type and its
+    :func:`spec_field` metadata; raises :class:`ConfigError` naming the field
+    (``Class.field``) and what it accepts. Lists given for tuple fields become tuples."""
+    cls = type(obj)
+    hints = _HINTS.get(cls)
+    if hints is None:
+        hints = _HINTS[cls] = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        v = getattr(obj, f.name)
+        hint = hints[f.name]
+        where = f"{cls.__name__}.{f.name}"
+        valid = f.metadata.get("valid")
+        if callable(valid):
+            valid = tuple(valid())
+        if dataclasses.is_dataclass(hint):
+            if not isinstance(v, hint):
+                raise ConfigError(f"{where}: expected a {hint.__name__}, got {type(v).__name__}")
+            continue
+        args = typing.get_args(hint)
+        if type(None) in args and len(args) == 2:
+            if v is None:
+                continue
+            hint_ = next(a for a in args if a is not type(None))
+        else:
+            hint_ = hint
+        allowed = _allowed(hint, valid)
+        origin = typing.get_origin(hint_)
+        if origin is tuple and not all(a in (float, int, Ellipsis) for a in typing.get_args(hint_)):
+            continue  # a tuple of dataclasses: validated by its owner
+        if origin is tuple:
+            targs = typing.get_args(hint_)
+            n = f.metadata.get("length") or (None if targs[-1] is Ellipsis else len(targs))
+            if not isinstance(v, (tuple, list)) or not all(_is_number(x) for x in v):
+                raise ConfigError(f"{where}: expected {allowed}, got {v!r}")
+            if n is not None and len(v) != n:
+                raise ConfigError(f"{where} must have {n} entries ({allowed}), got {len(v)}: {v!r}")
+            if not all(math.isfinite(x) and (valid is None or x in valid) for x in v):
+                raise ConfigError(f"{where} must be {allowed}, got {v!r}")
+            if isinstance(v, list):
+                object.__setattr__(obj, f.name, tuple(v))
+        elif hint_ is bool:
+            if not isinstance(v, bool):
+                raise ConfigError(f"{where}: expected {allowed}, got {v!r}")
+        elif hint_ is str:
+            if not isinstance(v, str):
+                raise ConfigError(f"{where}: expected {allowed}, got {v!r}")
+            if isinstance(valid, tuple) and v not in valid:
+                raise ConfigError(f"{where}: unknown value {v!r}; valid: {list(valid)}")
+        elif hint_ is int:
+            if isinstance(v, bool) or not isinstance(v, numbers.Integral):
+                raise ConfigError(f"{where}: expected {allowed}, got {v!r}")
+            if isinstance(valid, tuple) and v not in valid or isinstance(valid, Range) and v not in valid:
+                raise ConfigError(f"{where} must be {allowed}, got {v!r}")
+        elif hint_ is float:
+            if not _is_number(v):
+                raise ConfigError(f"{where}: expected {allowed}, got {v!r}")
+            if not math.isfinite(v) or (valid is not None and v not in valid):
+                raise ConfigError(f"{where} must be finite and in {valid or FINITE}, got {v!r}")
 
 
 @dataclass(frozen=True)
@@ -50,16 +176,14 @@ class QualityConfig:
             lets the contact forces of the re-placed finger settle).
     """
 
-    w1: float = 0.99
-    w2: float = 0.06
-    delta_q: float | None = None
-    delta_q_drop: float = 0.0004
-    min_hold_time: float = 0.3
+    w1: float = spec_field(0.99, POSITIVE)
+    w2: float = spec_field(0.06, POSITIVE)
+    delta_q: float | None = spec_field(None, FINITE)
+    delta_q_drop: float = spec_field(0.0004, POSITIVE)
+    min_hold_time: float = spec_field(0.3, POSITIVE)
 
     def __post_init__(self) -> None:
-        _positive(self, "w1", "w2", "min_hold_time", "delta_q_drop")
-        if self.delta_q is not None and not math.isfinite(self.delta_q):
-            raise ConfigError(f"QualityConfig.delta_q must be finite, got {self.delta_q!r}")
+        check_fields(self)
 
 
 @dataclass(frozen=True)
@@ -86,27 +210,23 @@ class GaitConfig:
             finger is still far from a better place.
     """
 
-    qdot_min: float = -1.0
-    qdot_max: float = 1.0
-    sigma: float = 0.002
-    delta: float = 1e-5
-    q_thres_fraction: float = 0.25
-    kv: tuple[float, float, float] = (0.1, 0.1, 0.1)
-    kf: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    f_des: float = 0.3
-    min_duration: float = 0.2
-    max_duration: float = 3.0
-    termination: str = "planned"
+    qdot_min: float = spec_field(-1.0, NEGATIVE)
+    qdot_max: float = spec_field(1.0, POSITIVE)
+    sigma: float = spec_field(0.002, POSITIVE)
+    delta: float = spec_field(1e-5, POSITIVE)
+    q_thres_fraction: float = spec_field(0.25, Range(0.0, 0.5))
+    kv: tuple[float, float, float] = spec_field((0.1, 0.1, 0.1), POSITIVE)
+    kf: tuple[float, float, float] = spec_field((1.0, 1.0, 1.0), POSITIVE)
+    f_des: float = spec_field(0.3, POSITIVE)
+    min_duration: float = spec_field(0.2, NON_NEGATIVE)
+    max_duration: float = spec_field(3.0, POSITIVE)
+    termination: str = spec_field("planned", ("achievable", "planned"))
 
     def __post_init__(self) -> None:
-        if self.termination not in ("achievable", "planned"):
-            raise ConfigError(f"GaitConfig.termination must be 'achievable' or 'planned', got {self.termination!r}")
-        if not (self.qdot_min < 0 < self.qdot_max):
-            raise ConfigError(f"GaitConfig: need qdot_min < 0 < qdot_max, got {self.qdot_min}, {self.qdot_max}")
-        _positive(self, "sigma", "delta", "q_thres_fraction", "kv", "kf", "f_des", "max_duration")
-        _positive(self, "min_duration", allow_zero=True)
-        if self.q_thres_fraction >= 0.5:
-            raise ConfigError("GaitConfig.q_thres_fraction must be < 0.5")
+        check_fields(self)
+        if self.min_duration > self.max_duration:
+            raise ConfigError(f"GaitConfig: need min_duration <= max_duration [s], got "
+                              f"{self.min_duration} > {self.max_duration}")
 
 
 @dataclass(frozen=True)
@@ -124,16 +244,15 @@ class ForceConfig:
             contact [N].
     """
 
-    alpha1: float = 0.01
-    alpha2: float = 0.01
-    alpha3: float = 1000.0
-    mu: float = 0.7
-    f_min: float = 1.0
-    contact_threshold: float = 0.05
+    alpha1: float = spec_field(0.01, POSITIVE)
+    alpha2: float = spec_field(0.01, NON_NEGATIVE)
+    alpha3: float = spec_field(1000.0, POSITIVE)
+    mu: float = spec_field(0.7, POSITIVE)
+    f_min: float = spec_field(1.0, NON_NEGATIVE)
+    contact_threshold: float = spec_field(0.05, POSITIVE)
 
     def __post_init__(self) -> None:
-        _positive(self, "alpha1", "alpha3", "mu", "contact_threshold")
-        _positive(self, "alpha2", "f_min", allow_zero=True)
+        check_fields(self)
 
 
 @dataclass(frozen=True)
@@ -152,18 +271,14 @@ class ImpedanceConfig:
             gravity feed-forward of eq. 12b).
     """
 
-    K: tuple[float, ...] = (50.0, 50.0, 50.0, 10.0, 10.0, 2.5)
-    B: tuple[float, ...] = (5.0, 5.0, 5.0, 0.1, 0.1, 0.025)
-    I: tuple[float, ...] = (50.0, 50.0, 50.0, 1.0, 1.0, 0.25)
-    integral_limit: tuple[float, ...] = (0.05, 0.05, 0.05, 0.5, 0.5, 0.5)
-    mass_estimate: float = 0.5
+    K: tuple[float, ...] = spec_field((50.0, 50.0, 50.0, 10.0, 10.0, 2.5), NON_NEGATIVE, length=6)
+    B: tuple[float, ...] = spec_field((5.0, 5.0, 5.0, 0.1, 0.1, 0.025), NON_NEGATIVE, length=6)
+    I: tuple[float, ...] = spec_field((50.0, 50.0, 50.0, 1.0, 1.0, 0.25), NON_NEGATIVE, length=6)
+    integral_limit: tuple[float, ...] = spec_field((0.05, 0.05, 0.05, 0.5, 0.5, 0.5), POSITIVE, length=6)
+    mass_estimate: float = spec_field(0.5, POSITIVE)
 
     def __post_init__(self) -> None:
-        for name in ("K", "B", "I", "integral_limit"):
-            if len(getattr(self, name)) != 6:
-                raise ConfigError(f"ImpedanceConfig.{name} must have 6 entries")
-        _positive(self, "K", "B", "I", allow_zero=True)
-        _positive(self, "integral_limit", "mass_estimate")
+        check_fields(self)
 
 
 @dataclass(frozen=True)
@@ -181,18 +296,15 @@ class TaskConfig:
             is for this long before it resumes the rotation [s].
     """
 
-    lift: float = 0.011
-    lift_time: float = 1.0
-    omega: float = 0.2
-    rotate_delay: float = 1.5
-    gaits: bool = True
-    resume_delay: float = 0.5
+    lift: float = spec_field(0.011, NON_NEGATIVE)
+    lift_time: float = spec_field(1.0, POSITIVE)
+    omega: float = spec_field(0.2, FINITE)
+    rotate_delay: float = spec_field(1.5, POSITIVE)
+    gaits: bool = spec_field(True)
+    resume_delay: float = spec_field(0.5, POSITIVE)
 
     def __post_init__(self) -> None:
-        _positive(self, "lift_time", "rotate_delay", "resume_delay")
-        _positive(self, "lift", allow_zero=True)
-        if not math.isfinite(self.omega):
-            raise ConfigError("TaskConfig.omega must be finite")
+        check_fields(self)
 
 
 @dataclass(frozen=True)
@@ -209,13 +321,33 @@ class ApproachConfig:
         settle_time: Time all four must grasp before manipulation starts [s].
     """
 
-    stiffness: float = 30.0
-    damping: float = 0.5
-    grasp_force: float = 0.5
-    settle_time: float = 0.2
+    stiffness: float = spec_field(30.0, POSITIVE)
+    damping: float = spec_field(0.5, POSITIVE)
+    grasp_force: float = spec_field(0.5, POSITIVE)
+    settle_time: float = spec_field(0.2, POSITIVE)
 
     def __post_init__(self) -> None:
-        _positive(self, "stiffness", "damping", "grasp_force", "settle_time")
+        check_fields(self)
+
+
+@dataclass(frozen=True)
+class FaultConfig:
+    """Escalation of persistent solver failures (issue #8; ours, not in the paper). See
+    the "Faults" part of :mod:`stack.controller`'s doc.
+
+    Attributes:
+        lp_fail_abort_ticks: After this many consecutive ticks without a solved gait LP
+            (eq. 8) the gait is aborted and the breaking finger presses back [ticks].
+        qp_fail_hold_ticks: After this many consecutive ticks without a solved force QP
+            (eq. 12) the controller enters FALLBACK HOLD (gait aborted, last solved forces
+            held) until a QP is solved again [ticks].
+    """
+
+    lp_fail_abort_ticks: int = spec_field(10, COUNT)
+    qp_fail_hold_ticks: int = spec_field(10, COUNT)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 @dataclass(frozen=True)
@@ -229,35 +361,43 @@ class ControllerConfig:
             by ≈ 1e-11 N from the first force QP on, then diverge chaotically).
         control_dt: Control period [s].
         tip_radius: Fingertip sphere radius [m] (known hand geometry).
+        quality, gait, force, impedance, task, approach, fault: The sections above
+            (TOML tables of the same names).
     """
 
-    solver: str = "piqp"
-    control_dt: float = 0.002
-    tip_radius: float = 0.010
+    solver: str = spec_field("piqp", lambda: solver_names())
+    control_dt: float = spec_field(0.002, POSITIVE)
+    tip_radius: float = spec_field(0.010, POSITIVE)
     quality: QualityConfig = field(default_factory=QualityConfig)
     gait: GaitConfig = field(default_factory=GaitConfig)
     force: ForceConfig = field(default_factory=ForceConfig)
     impedance: ImpedanceConfig = field(default_factory=ImpedanceConfig)
     task: TaskConfig = field(default_factory=TaskConfig)
     approach: ApproachConfig = field(default_factory=ApproachConfig)
+    fault: FaultConfig = field(default_factory=FaultConfig)
 
     def __post_init__(self) -> None:
-        _positive(self, "control_dt", "tip_radius")
-        from .solvers import LP_BACKENDS, QP_BACKENDS  # local: avoid import cycle
-
-        valid = sorted(set(LP_BACKENDS) & set(QP_BACKENDS))
-        if self.solver not in valid:
+        valid = solver_names()
+        if not isinstance(self.solver, str) or self.solver not in valid:
             raise ConfigError(f"ControllerConfig.solver: unknown solver {self.solver!r}; valid: {valid}")
+        check_fields(self)
+
+
+def solver_names() -> list[str]:
+    """Backends that solve both the LP and the QP (valid ``ControllerConfig.solver``)."""
+    from .solvers import LP_BACKENDS, QP_BACKENDS  # local: avoid import cycle
+
+    return sorted(set(LP_BACKENDS) & set(QP_BACKENDS))
 
 
 def _build(cls, data: dict, path: str):
     if not isinstance(data, dict):
         raise ConfigError(f"{path or 'config'}: expected a table, got {type(data).__name__}")
     hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls) if f.init}
-    unknown = sorted(set(data) - names)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    unknown = sorted(set(data) - set(fields), key=repr)
     if unknown:
-        raise ConfigError(f"{path or 'config'}: unknown key(s) {unknown}; valid: {sorted(names)}")
+        raise ConfigError(f"{path or 'config'}: unknown key(s) {unknown}; valid: {sorted(fields)}")
     kwargs = {}
     for key, value in data.items():
         where = f"{path}.{key}" if path else key
@@ -265,6 +405,7 @@ def _build(cls, data: dict, path: str):
         if dataclasses.is_dataclass(hint):
             kwargs[key] = _build(hint, value, where)
             continue
+        allowed = _allowed(hint, fields[key].metadata.get("valid"))
         args_ = typing.get_args(hint)
         if type(None) in args_ and len(args_) == 2:
             if value is None:
@@ -273,29 +414,27 @@ def _build(cls, data: dict, path: str):
             hint = next(a for a in args_ if a is not type(None))
         origin = typing.get_origin(hint)
         if origin is tuple:
-            if not isinstance(value, (list, tuple)) or not all(
-                isinstance(v, (int, float)) and not isinstance(v, bool) for v in value
-            ):
-                raise ConfigError(f"{where}: expected a list of numbers, got {value!r}")
+            if not isinstance(value, (list, tuple)) or not all(_is_number(v) for v in value):
+                raise ConfigError(f"{where}: expected {allowed}, got {value!r}")
             args = typing.get_args(hint)
             if args and args[-1] is not Ellipsis and len(value) != len(args):
                 raise ConfigError(f"{where}: expected {len(args)} numbers, got {len(value)}")
-            kwargs[key] = tuple(float(v) for v in value)
+            kwargs[key] = tuple(_float(v, where, allowed) for v in value)
         elif hint is bool:
             if not isinstance(value, bool):
-                raise ConfigError(f"{where}: expected true/false, got {value!r}")
+                raise ConfigError(f"{where}: expected {allowed}, got {value!r}")
             kwargs[key] = value
         elif hint is float:
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ConfigError(f"{where}: expected a number, got {value!r}")
-            kwargs[key] = float(value)
+            if not _is_number(value):
+                raise ConfigError(f"{where}: expected {allowed}, got {value!r}")
+            kwargs[key] = _float(value, where, allowed)
         elif hint is int:
             if isinstance(value, bool) or not isinstance(value, int):
-                raise ConfigError(f"{where}: expected an integer, got {value!r}")
+                raise ConfigError(f"{where}: expected {allowed}, got {value!r}")
             kwargs[key] = value
         elif hint is str:
             if not isinstance(value, str):
-                raise ConfigError(f"{where}: expected a string, got {value!r}")
+                raise ConfigError(f"{where}: expected {allowed}, got {value!r}")
             kwargs[key] = value
         else:  # pragma: no cover - all fields are covered above
             raise ConfigError(f"{where}: unsupported field type {hint}")
@@ -305,9 +444,19 @@ def _build(cls, data: dict, path: str):
         raise ConfigError(f"{path + ': ' if path else ''}{exc}") from None
 
 
+def _float(value, where: str, allowed: str) -> float:
+    try:
+        return float(value)
+    except OverflowError:  # an integer literal beyond the float range (TOML allows any size)
+        text = str(value) if value.bit_length() < 200 else f"an integer of {len(str(abs(value)))} digits"
+        raise ConfigError(f"{where}: {text} is beyond the float range; expected {allowed}") from None
+
+
 def config_from_dict(data: dict, base: ControllerConfig | None = None) -> ControllerConfig:
     """Build a :class:`ControllerConfig` from nested dicts, overriding ``base`` (or the
     defaults) only where keys are given."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"config: expected a table, got {type(data).__name__}")
     merged = dataclasses.asdict(base) if base is not None else {}
 
     def merge(dst: dict, src: dict) -> dict:
@@ -326,6 +475,8 @@ def load_config(path: str | Path) -> ControllerConfig:
     try:
         with open(path, "rb") as fh:
             data = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{path}: invalid TOML: {exc}") from None
+    except RecursionError:  # tomllib parses nested arrays/tables recursively
+        raise ConfigError(f"{path}: invalid TOML: nested too deeply") from None
     return config_from_dict(data)

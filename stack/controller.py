@@ -13,16 +13,60 @@ Gait state machine (explicit, see :class:`Mode`)::
     HOLD --Q < δ_Q, all 4 in contact, gaits on, held ≥ min_hold_time--> GAIT(k)
     GAIT(k) --Q̇* < δ after min_duration, or max_duration, and k in contact--> HOLD
     GAIT(k) --a holding finger loses contact--> HOLD (gait aborted, k presses back)
-    HOLD/GAIT --fewer than 3 fingers in contact--> LOST (all fingers press back)
-    LOST --≥ 3 in contact--> HOLD
+    HOLD/GAIT --fewer than 3 fingers in contact--> LOST (all fingers press back)   [lost_episodes]
+    LOST --≥ 3 in contact--> HOLD (re-grasped)                                      [regrasps]
 
 A finger out of contact while not gaiting is driven back onto the surface along its
-last sensed normal by the force part of eq. (9) (with q̇_des = 0).
+last sensed normal by the force part of eq. (9) (with q̇_des = 0). In LOST the force QP
+still runs over the fingers left in contact.
+
+Faults (issue #8). Each is handled by the fallback below and counted in
+:attr:`DualStageController.counters` (name in brackets); the flags of the tick are in
+:attr:`Diagnostics.faults` (:data:`FAULT_BITS`). The controller never outputs a
+non-finite torque.
+
+- LP (eq. 8) not solved (any status but ``"solved"``, or invalid data refused by the LP
+  builder): the previous q̇_des clipped into this tick's box [lp_fail]. After
+  ``fault.lp_fail_abort_ticks`` consecutive failures the gait is aborted
+  (GAIT → HOLD, the breaking finger presses back) [lp_fail_aborts, gait_aborts].
+- QP (eq. 12) not solved: the previous forces f_prev of the fingers still active
+  [qp_fail]. After ``fault.qp_fail_hold_ticks`` consecutive failures: FALLBACK HOLD
+  [fallback_holds; fallback_hold_ticks], a flag on top of HOLD/LOST::
+
+      HOLD/GAIT/LOST --qp_fail_hold_ticks consecutive QP failures--> FALLBACK HOLD
+          (a running gait is aborted, no gait starts; the forces come from eq. 12
+           without the friction pyramids, in closed form (:func:`_wrench_forces`):
+           a squeeze along −n at the mean normal force of the last solved QP plus
+           the least-norm correction to the impedance wrench W_des of eq. 11; the
+           QP is still tried every tick)
+      FALLBACK HOLD --a QP solved--> normal operation
+
+  Why not keep the previous forces: they are open loop (no impedance feedback). Measured
+  on the default task, QP failing from 50 ms into the first gait: previous forces for
+  0.1 s are fine (2.6 mm, 7 mrad), for 0.3 s the grasp breaks (16 LOST episodes, 54 mm,
+  0.87 rad); with FALLBACK HOLD 2 s of failures stay within 2.8 mm / 5 mrad.
+
+- Non-finite observation (NaN/Inf in t, q, q̇, tactile or the object's pose/twist;
+  one ``isfinite`` over them): the observation is not used (no state changes) and the
+  output is the last finite torque command, zero before the first [nonfinite_obs].
+- A finger whose contact Jacobian is non-finite (a model fault; one ``isfinite`` per
+  tick) goes limp: it counts as out of contact (it leaves the force QP, a gait it
+  holds for or slides in is aborted, with < 3 usable fingers the controller is LOST)
+  and gets its gravity torque N(q) only [kinematics_faults].
+- Invalid data inside the math of one finger (eq. 8 LP builder: an LP failure, see
+  above; eq. 9 for that finger: NaN torque) or a non-finite computed torque (e.g.
+  τ = Jᵀf with a NaN Jacobian): each finger with a non-finite torque keeps its previous
+  finite torque [nonfinite_guards].
+- Invalid data elsewhere in the math (a ``ValueError`` of the eq. 11/12 helpers, a zero
+  quaternion): the observation's tick is answered like a non-finite one [math_faults].
+- A computed torque beyond a joint's effort limit (URDF ``effort``, 2 N·m): saturated
+  to ±limit [torque_clips]. The output is always finite and within the limits.
 """
 
 from __future__ import annotations
 
 import enum
+import logging
 import math
 import time
 from dataclasses import dataclass, field
@@ -36,6 +80,8 @@ from .model import HandKinematics, HandModel
 from .solvers import make_lp_solver, make_qp_solver
 from .solvers.exact import ExactLP
 from .solvers.problems import LinearProgram
+
+log = logging.getLogger(__name__)
 
 
 class Mode(enum.IntEnum):
@@ -130,6 +176,7 @@ class Diagnostics:
         desired: Desired object motion this tick (None before manipulation).
         times: Per-stage compute time [s]: kinematics, quality, lp, qp, total.
         gait_event: "start" / "end" / "abort" when a gait started/ended this tick.
+        faults: Fault flags of this tick, a sum of :data:`FAULT_BITS` values (0: none).
     """
 
     mode: int = Mode.APPROACH
@@ -149,6 +196,7 @@ class Diagnostics:
     desired: DesiredMotion | None = None
     times: dict = field(default_factory=dict)
     gait_event: str = ""
+    faults: int = 0
 
     def to_vector(self) -> np.ndarray:
         """Flat float64 vector in the :data:`DIAG_FIELDS` layout."""
@@ -160,7 +208,7 @@ class Diagnostics:
             GAIT_EVENTS[self.gait_event], d is not None, self.pose_error,
             d.position if d is not None else np.full(3, np.nan), d.yaw if d is not None else np.nan,
             self.forces, self.in_contact, t.get("kinematics", 0.0), t.get("quality", 0.0),
-            t.get("lp", 0.0), t.get("qp", 0.0), t.get("total", 0.0),
+            t.get("lp", 0.0), t.get("qp", 0.0), t.get("total", 0.0), self.faults,
         ]
         return np.hstack([np.asarray(x, dtype=float).ravel() for x in parts])
 
@@ -172,10 +220,22 @@ DIAG_FIELDS: tuple[tuple[str, int], ...] = (
     ("qdot_des", 3), ("lp_ok", 1), ("qp_ok", 1), ("lp_repaired", 1), ("gait_event", 1),
     ("manipulating", 1), ("pose_error", 6), ("des_pos", 3), ("des_yaw", 1), ("forces", 12),
     ("in_contact", 4), ("t_kinematics", 1), ("t_quality", 1), ("t_lp", 1), ("t_qp", 1), ("tick_s", 1),
+    ("faults", 1),
 )
 DIAG_SIZE = sum(n for _, n in DIAG_FIELDS)
 #: gait_event codes in :data:`DIAG_FIELDS`.
 GAIT_EVENTS = {"": 0, "start": 1, "end": 2, "abort": 3}
+#: Bits of :attr:`Diagnostics.faults` (see the module doc for each fallback).
+FAULT_BITS = {
+    "lp_fail": 1,  # the gait LP was not solved: previous q̇_des
+    "qp_fail": 2,  # the force QP was not solved: previous forces
+    "fallback_hold": 4,  # FALLBACK HOLD active (persistent QP failure)
+    "nonfinite_obs": 8,  # non-finite observation: last finite command
+    "math_fault": 16,  # invalid data in the math: last finite command
+    "nonfinite_guard": 32,  # non-finite computed torque replaced
+    "torque_clip": 64,  # computed torque beyond the joint effort limit: saturated
+    "kinematics_fault": 128,  # a finger's contact Jacobian is non-finite: finger not used
+}
 
 
 @dataclass
@@ -187,6 +247,30 @@ class _Contacts:
     jacobians: np.ndarray  # (4, 3, 3) contact-point Jacobians [m/rad]
     in_contact: np.ndarray  # (4,) bool
     force: np.ndarray  # (4,) [N]
+
+
+def _wrench_forces(fqp: forces.ForceQP, normals: np.ndarray, active: np.ndarray, squeeze: float,
+                   alpha1: float, alpha3: float) -> np.ndarray:
+    """Contact forces (12,) [N] of the FALLBACK HOLD: eq. (12) without the friction
+    pyramids (12d-e) and without the ‖f − f_prev‖² term, in closed form (no iterations):
+    ``f = f0 + Δ``, ``Δ = argmin α1‖Δ‖² + α3‖W_des − G(f0 + Δ)‖²``, with the squeeze
+    ``f0_k = −squeeze·n_k`` on the active contacts. The impedance feedback of eq. (11)
+    stays in the loop through ``W_des``; the cone is not enforced (the squeeze keeps
+    the forces inside it for the usual small tangential share)."""
+    G = fqp.G
+    f0 = (-squeeze * normals * active[:, None]).reshape(12)
+    M = alpha3 * (G.T @ G)
+    M[np.diag_indices(12)] += alpha1
+    delta = np.linalg.solve(M, alpha3 * (G.T @ (fqp.W_des - G @ f0)))
+    return (f0 + delta) * np.repeat(active, 3)
+
+
+def _finite_observation(obs: Observation) -> bool:
+    """Whether every field the controller uses is finite (one ``isfinite``, ≈ 2 µs)."""
+    tac = obs.tactile
+    return math.isfinite(obs.t) and bool(np.isfinite(np.concatenate((
+        obs.q, obs.qdot, tac.normal_force, np.ravel(tac.location), obs.object_pos, obs.object_quat,
+        obs.object_linvel, obs.object_angvel))).all())
 
 
 class DualStageController:
@@ -213,6 +297,10 @@ class DualStageController:
         self.kv = np.diag(self.config.gait.kv)
         self.kf = np.diag(self.config.gait.kf)
         self._achievable = ExactLP()
+        #: Smallest joint effort limit [N·m]: the output guard's fast test.
+        self._effort_bound = float(np.min(self.model.effort_max))
+        if not self._effort_bound > 0:
+            raise ValueError(f"the hand model needs positive joint effort limits, got {self.model.effort_max}")
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -231,7 +319,26 @@ class DualStageController:
         self.impedance.reset()
         self.lp_solver.reset()
         self.qp_solver.reset()
-        self.counters = {"lp_fail": 0, "qp_fail": 0, "lp_repaired": 0, "gaits": 0, "gait_aborts": 0}
+        #: Event counters (numeric values only; see the module doc for the fault ones).
+        #: ``lost_ticks`` and ``fallback_hold_ticks`` count ticks, ``last_lost_s`` is the
+        #: duration of the last LOST episode that ended in a re-grasp [s].
+        self.counters: dict[str, int | float] = {
+            "lp_fail": 0, "qp_fail": 0, "lp_repaired": 0, "gaits": 0, "gait_aborts": 0,
+            "lost_episodes": 0, "regrasps": 0, "lost_ticks": 0, "last_lost_s": 0.0,
+            "lp_fail_aborts": 0, "fallback_holds": 0, "fallback_hold_ticks": 0,
+            "nonfinite_obs": 0, "math_faults": 0, "nonfinite_guards": 0, "torque_clips": 0,
+            "kinematics_faults": 0,
+        }
+        #: Message of the last math fault ("" if none).
+        self.last_fault = ""
+        self.lost_since = 0.0
+        self.fallback_hold = False
+        self._lp_fail_run = 0
+        self._qp_fail_run = 0
+        self.f_solved = np.zeros(12)
+        self._f_squeeze = 0.0
+        self._tau_last = np.zeros(12)
+        self._desired_last: DesiredMotion | None = None
         self.gait_log: list[dict] = []
         self.q_ref: float | None = None
         self._gait_q_start = float("nan")
@@ -276,11 +383,16 @@ class DualStageController:
 
     # ---------------------------------------------------------------- helpers
     def _press(self, k: int, c: _Contacts, qdot: np.ndarray, qdot_des: np.ndarray) -> np.ndarray:
-        """Eq. (9) torque for finger k (without gravity)."""
+        """Eq. (9) torque for finger k (without gravity); NaN (3,) if its data is invalid
+        (e.g. a NaN Jacobian): the output guard then keeps the finger's previous torque."""
         g = self.config.gait
-        return planner.velocity_force_torque(
-            qdot_des, qdot, c.jacobians[k], c.normals[k], g.f_des, c.force[k], self.kv, self.kf
-        )
+        try:
+            return planner.velocity_force_torque(
+                qdot_des, qdot, c.jacobians[k], c.normals[k], g.f_des, c.force[k], self.kv, self.kf
+            )
+        except ValueError as exc:
+            self.last_fault = f"eq. 9, finger {k}: {exc}"
+            return np.full(3, np.nan)
 
     def _quality(self, q: np.ndarray, c: _Contacts, free: int) -> quality.GraspQuality:
         w = self.config.quality
@@ -288,19 +400,72 @@ class DualStageController:
 
     # ------------------------------------------------------------------ step
     def step(self, obs: Observation) -> tuple[TorqueCommand, Diagnostics]:
-        """One control tick: observation in, torque command and diagnostics out."""
+        """One control tick: observation in, torque command and diagnostics out.
+
+        Never raises on bad data and never returns a non-finite torque (see the module
+        doc, "Faults")."""
         t_start = time.perf_counter()
-        cfg = self.config
+        if not _finite_observation(obs):
+            self.counters["nonfinite_obs"] += 1
+            return self._safe_output(obs, t_start, FAULT_BITS["nonfinite_obs"])
         diag = Diagnostics()
+        try:
+            tau = self._step(obs, diag, t_start)
+        except ValueError as exc:  # validation of the eq. 8/9/11/12 helpers, zero quaternion
+            self.counters["math_faults"] += 1
+            self.last_fault = f"{type(exc).__name__}: {exc}"
+            if self.counters["math_faults"] in (1, 10, 100) or self.counters["math_faults"] % 1000 == 0:
+                log.warning("math fault #%d at t = %.3f s (last command held): %s",
+                            self.counters["math_faults"], obs.t, self.last_fault)
+            return self._safe_output(obs, t_start, FAULT_BITS["math_fault"])
+        if not np.abs(tau).max() <= self._effort_bound:  # False for NaN too: one reduction
+            self._guard(tau, diag)
+        self._tau_last = tau.copy()
+        diag.times["total"] = time.perf_counter() - t_start
+        return TorqueCommand(obs.tick, tau), diag
+
+    def _guard(self, tau: np.ndarray, diag: Diagnostics) -> None:
+        """Slow path of the output guard (in place): fingers with a non-finite torque keep
+        their previous one, then every joint is saturated to ±effort_max (URDF)."""
+        t4 = tau.reshape(4, 3)
+        bad = ~np.isfinite(t4).all(axis=1)
+        if bad.any():
+            self.counters["nonfinite_guards"] += 1
+            diag.faults |= FAULT_BITS["nonfinite_guard"]
+            t4[bad] = self._tau_last.reshape(4, 3)[bad]
+        if (np.abs(tau) > self.model.effort_max).any():
+            self.counters["torque_clips"] += 1
+            diag.faults |= FAULT_BITS["torque_clip"]
+            np.clip(tau, -self.model.effort_max, self.model.effort_max, out=tau)
+
+    def _safe_output(self, obs: Observation, t_start: float, bit: int) -> tuple[TorqueCommand, Diagnostics]:
+        """The last finite torque command (zero before the first), state untouched."""
+        diag = Diagnostics(mode=self.mode, breaking=self.breaking, forces=self.f_prev.copy(),
+                           desired=self._desired_last, faults=bit)
+        diag.times = {"kinematics": 0.0, "quality": 0.0, "lp": 0.0, "qp": 0.0,
+                      "total": time.perf_counter() - t_start}
+        return TorqueCommand(obs.tick, self._tau_last.copy()), diag
+
+    def _step(self, obs: Observation, diag: Diagnostics, t_start: float) -> np.ndarray:
+        """The control law of one tick (finite observation); returns τ (12,) [N·m]."""
+        cfg = self.config
         q = obs.q.reshape(4, 3)
         qdot = obs.qdot.reshape(4, 3)
         kin = self.model.kinematics(obs.q)
         c = self._contacts(obs, kin)
+        broken = None
+        if not np.isfinite(c.jacobians).all():  # a model fault: that finger cannot be used
+            broken = ~np.isfinite(c.jacobians).all(axis=(1, 2))
+            c.in_contact &= ~broken
+            self.counters["kinematics_faults"] += 1
+            diag.faults |= FAULT_BITS["kinematics_fault"]
+            self.last_fault = f"non-finite contact Jacobian of finger(s) {np.flatnonzero(broken).tolist()}"
         t_kin = time.perf_counter()
         diag.in_contact = c.in_contact.copy()
         tau = kin.gravity.copy()
         n_contact = int(c.in_contact.sum())
         times = {"kinematics": t_kin - t_start, "quality": 0.0, "lp": 0.0, "qp": 0.0}
+        diag.times = times
 
         if self.mode == Mode.APPROACH and self.joining and n_contact >= 3:
             self._resume(obs, c)
@@ -308,20 +473,25 @@ class DualStageController:
             self._approach(obs, kin, c, tau)
             if self.mode == Mode.APPROACH:
                 diag.mode = self.mode
-                times["total"] = time.perf_counter() - t_start
-                diag.times = times
-                return TorqueCommand(obs.tick, tau), diag
+                return tau
 
-        # ---- mode transitions on contact loss
+        # ---- mode transitions on contact loss (and on a persistent QP failure)
         if self.mode == Mode.GAIT:
             holders = [k for k in range(4) if k != self.breaking]
-            if not c.in_contact[holders].all():
+            if (not c.in_contact[holders].all() or self.fallback_hold
+                    or (broken is not None and broken[self.breaking])):
                 self._end_gait(obs.t, "abort", diag, q, c)
         if n_contact < 3:
+            if self.mode != Mode.LOST:
+                self.counters["lost_episodes"] += 1
+                self.lost_since = obs.t
             self.mode = Mode.LOST
+            self.counters["lost_ticks"] += 1
         elif self.mode == Mode.LOST:
             self.mode = Mode.HOLD
             self.hold_since = obs.t
+            self.counters["regrasps"] += 1
+            self.counters["last_lost_s"] = obs.t - self.lost_since
 
         # ---- grasp quality (Sec. 3) and gait trigger
         t_q0 = time.perf_counter()
@@ -334,12 +504,13 @@ class DualStageController:
             delta_q = (cfg.quality.delta_q if cfg.quality.delta_q is not None
                        else (self.q_ref if self.q_ref is not None else -np.inf) - cfg.quality.delta_q_drop)
             if (cfg.task.gaits and n_contact == 4 and gq.Q < delta_q
-                    and obs.t - self.hold_since >= cfg.quality.min_hold_time):
+                    and obs.t - self.hold_since >= cfg.quality.min_hold_time and not self.fallback_hold):
                 self.mode = Mode.GAIT
                 self.breaking = cand
                 self.gait_since = obs.t
                 self.qdot_des_prev = np.zeros(3)
                 self._gait_q_start = gq.Q
+                self._lp_fail_run = 0
                 self.counters["gaits"] += 1
                 diag.gait_event = "start"
         elif self.mode == Mode.GAIT:
@@ -356,42 +527,61 @@ class DualStageController:
             sl = slice(3 * b, 3 * b + 3)
             t_lp0 = time.perf_counter()
             p_static = np.delete(c.points, b, axis=0)
-            coef = quality.quality_rate_coefficients(
-                p_static, c.points[b], c.jacobians[b], q[b], self.q_min[b], self.q_max[b],
-                self.q_thres[b], cfg.quality.w1, cfg.quality.w2)
-            a = c.jacobians[b].T @ c.normals[b]
             g = cfg.gait
-            glp = planner.build_gait_lp(coef, a, self.qdot_des_prev, g.qdot_min, g.qdot_max, g.sigma)
-            sol = self.lp_solver.solve(glp.lp)
-            diag.lp_status = sol.status
-            diag.lp_repaired = glp.repaired
-            self.counters["lp_repaired"] += int(glp.repaired)
-            if sol.success:
+            a = c.jacobians[b].T @ c.normals[b]
+            try:
+                coef = quality.quality_rate_coefficients(
+                    p_static, c.points[b], c.jacobians[b], q[b], self.q_min[b], self.q_max[b],
+                    self.q_thres[b], cfg.quality.w1, cfg.quality.w2)
+                glp = planner.build_gait_lp(coef, a, self.qdot_des_prev, g.qdot_min, g.qdot_max, g.sigma)
+            except ValueError as exc:  # non-finite data (e.g. a NaN Jacobian): LP not solvable
+                glp = None
+                diag.lp_status = "invalid"
+                self.last_fault = f"gait LP: {exc}"
+            if glp is not None:
+                sol = self.lp_solver.solve(glp.lp)
+                diag.lp_status = sol.status
+                diag.lp_repaired = glp.repaired
+                self.counters["lp_repaired"] += int(glp.repaired)
+            if glp is not None and sol.success:
                 qdot_des = sol.x
+                self._lp_fail_run = 0
             else:
                 self.counters["lp_fail"] += 1
-                qdot_des = np.clip(self.qdot_des_prev, glp.lp.lb, glp.lp.ub)
+                self._lp_fail_run += 1
+                diag.faults |= FAULT_BITS["lp_fail"]
+                if glp is not None:
+                    qdot_des = np.clip(self.qdot_des_prev, glp.lp.lb, glp.lp.ub)
+                else:  # no LP box this tick: the previous velocity within (8b)
+                    qdot_des = np.clip(self.qdot_des_prev, g.qdot_min, g.qdot_max)
+                    coef = np.full(3, np.nan)  # Q̇ unknown: the gait does not end on it
             times["lp"] = time.perf_counter() - t_lp0
             self.qdot_des_prev = qdot_des
             diag.qdot_des = qdot_des
             diag.qdot_rate = float(coef @ qdot_des)
-            tau[sl] += self._press(b, c, qdot[b], qdot_des)
-            elapsed = obs.t - self.gait_since
-            if g.termination == "achievable":
-                best = self._achievable.solve(LinearProgram(
-                    -coef, a, 0.0, np.full(3, g.qdot_min), np.full(3, g.qdot_max)))
-                rate = -best.objective if best.success else float("nan")
-                diag.qdot_achievable = rate
+            if self._lp_fail_run >= cfg.fault.lp_fail_abort_ticks:
+                # persistent LP failure: abort; the finger presses back in the force stage
+                self.counters["lp_fail_aborts"] += 1
+                self._end_gait(obs.t, "abort", diag, q, c)
             else:
-                rate = diag.qdot_rate
-            done = (elapsed >= g.min_duration and rate < g.delta) or elapsed >= g.max_duration
-            if done and c.in_contact[b]:
-                self._end_gait(obs.t, "end", diag, q, c)
+                tau[sl] += self._press(b, c, qdot[b], qdot_des)
+                elapsed = obs.t - self.gait_since
+                if g.termination == "achievable" and glp is not None:
+                    best = self._achievable.solve(LinearProgram(
+                        -coef, a, 0.0, np.full(3, g.qdot_min), np.full(3, g.qdot_max)))
+                    rate = -best.objective if best.success else float("nan")
+                    diag.qdot_achievable = rate
+                else:
+                    rate = diag.qdot_rate
+                done = (elapsed >= g.min_duration and rate < g.delta) or elapsed >= g.max_duration
+                if done and c.in_contact[b]:
+                    self._end_gait(obs.t, "end", diag, q, c)
 
         # ---- manipulation controller (Sec. 5, eq. 11-12)
         t_qp0 = time.perf_counter()
         des = self.trajectory(obs.t - self.t_manip0)
         diag.desired = des
+        self._desired_last = des
         R = quat_to_matrix(*obs.object_quat)
         e = np.concatenate([obs.object_pos - des.position, forces.rotation_error(R, des.rotation)])
         e_dot = np.concatenate([obs.object_linvel - des.velocity, obs.object_angvel - des.angular_velocity])
@@ -402,15 +592,42 @@ class DualStageController:
         if self.mode == Mode.GAIT:
             active[self.breaking] = False
         f = cfg.force
-        fqp = forces.build_force_qp(c.points, c.normals, obs.object_pos, active, W_des, self.f_prev,
-                                    f.mu, (f.alpha1, f.alpha2, f.alpha3), f.f_min)
-        sol = self.qp_solver.solve(fqp.qp)
-        diag.qp_status = sol.status
-        if sol.success:
+        try:
+            fqp = forces.build_force_qp(c.points, c.normals, obs.object_pos, active, W_des, self.f_prev,
+                                        f.mu, (f.alpha1, f.alpha2, f.alpha3), f.f_min)
+        except ValueError as exc:  # non-finite data: QP not solvable
+            fqp = None
+            diag.qp_status = "invalid"
+            self.last_fault = f"force QP: {exc}"
+        if fqp is not None:
+            sol = self.qp_solver.solve(fqp.qp)
+            diag.qp_status = sol.status
+        if fqp is not None and sol.success:
             f_star = fqp.forces(sol.x)
+            self._qp_fail_run = 0
+            self.f_solved = f_star
+            self.fallback_hold = False
         else:
             self.counters["qp_fail"] += 1
-            f_star = self.f_prev * np.repeat(active, 3)
+            self._qp_fail_run += 1
+            diag.faults |= FAULT_BITS["qp_fail"]
+            if not self.fallback_hold and self._qp_fail_run >= cfg.fault.qp_fail_hold_ticks:
+                self.fallback_hold = True
+                self.counters["fallback_holds"] += 1
+                # squeeze of the fallback: the mean normal force of the last solved QP
+                fn = -(self.f_solved.reshape(4, 3) * c.normals).sum(axis=1)
+                self._f_squeeze = max(f.f_min, float(fn[fn > 0].mean()) if (fn > 0).any() else 0.0)
+                log.warning("fallback hold at t = %.3f s: %d consecutive force-QP failures (last: %s)",
+                            obs.t, self._qp_fail_run, diag.qp_status)
+            if self.fallback_hold:
+                self.counters["fallback_hold_ticks"] += 1
+                diag.faults |= FAULT_BITS["fallback_hold"]
+                if fqp is not None:
+                    f_star = _wrench_forces(fqp, c.normals, active, self._f_squeeze, f.alpha1, f.alpha3)
+                else:
+                    f_star = self.f_prev * np.repeat(active, 3)
+            else:
+                f_star = self.f_prev * np.repeat(active, 3)
         self.f_prev = f_star
         diag.forces = f_star
         times["qp"] = time.perf_counter() - t_qp0
@@ -421,11 +638,12 @@ class DualStageController:
             elif not (self.mode == Mode.GAIT and k == self.breaking):
                 tau[sl] += self._press(k, c, qdot[k], np.zeros(3))
 
+        if broken is not None:  # limp: gravity only (it is out of the QP, so it must not push)
+            for k in np.flatnonzero(broken).tolist():
+                tau[3 * k:3 * k + 3] = kin.gravity[3 * k:3 * k + 3]
         diag.mode = self.mode
         diag.breaking = self.breaking
-        times["total"] = time.perf_counter() - t_start
-        diag.times = times
-        return TorqueCommand(obs.tick, tau), diag
+        return tau
 
     # ---------------------------------------------------------------- phases
     def _approach(self, obs: Observation, kin: HandKinematics, c: _Contacts, tau: np.ndarray) -> None:

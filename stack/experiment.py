@@ -14,8 +14,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .config import ControllerConfig, config_from_dict
-from .controller import DIAG_FIELDS, DIAG_SIZE, GAIT_EVENTS, DualStageController, Mode, quat_to_matrix
+from .config import (INDEX, NON_NEGATIVE, POSITIVE, ConfigError, ControllerConfig, Range, check_fields,
+                     config_from_dict, spec_field)
+from .controller import DIAG_FIELDS, DIAG_SIZE, FAULT_BITS, GAIT_EVENTS, DualStageController, Mode, quat_to_matrix
 from .messages import Observation
 from .model import HandModel
 from .plant import ARMATURE, ActuatorSpec, ContactSpec, Disturbance, ObjectSpec, Plant, PlantConfig
@@ -41,28 +42,25 @@ class ExperimentSpec:
     """
 
     object: ObjectSpec = field(default_factory=ObjectSpec)
-    duration: float = 40.0
+    duration: float = spec_field(40.0, POSITIVE)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
-    mass_error: float = 0.0
-    disturbance_n: float = 0.0
-    disturbance_at: float = 10.0
-    disturbance_duration: float = 1.0
-    seed: int = 0
-    open_radius: float = 0.065
-    physics_dt: float = 0.0005
+    mass_error: float = spec_field(0.0, Range(-1.0))
+    disturbance_n: float = spec_field(0.0, NON_NEGATIVE)
+    disturbance_at: float = spec_field(10.0, NON_NEGATIVE)
+    disturbance_duration: float = spec_field(1.0, NON_NEGATIVE)
+    seed: int = spec_field(0, INDEX)
+    open_radius: float = spec_field(0.065, POSITIVE)
+    physics_dt: float = spec_field(0.0005, POSITIVE)
     contact: ContactSpec = field(default_factory=ContactSpec)
-    armature: float = ARMATURE
+    armature: float = spec_field(ARMATURE, NON_NEGATIVE)
     actuator: ActuatorSpec = field(default_factory=ActuatorSpec)
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.duration) and self.duration > 0):
-            raise ValueError(f"duration must be > 0 [s], got {self.duration}")
-        if not (math.isfinite(self.mass_error) and self.mass_error > -1):
-            raise ValueError(f"mass_error must be > -1, got {self.mass_error}")
-        for name in ("disturbance_n", "disturbance_at", "disturbance_duration"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"{name} must be finite and >= 0, got {v}")
+        check_fields(self)  # ConfigError (a ValueError) naming the field and its range
+        n = round(self.controller.control_dt / self.physics_dt)
+        if n < 1 or abs(n * self.physics_dt - self.controller.control_dt) > 1e-12:
+            raise ConfigError(f"ExperimentSpec: controller.control_dt {self.controller.control_dt} [s] must be a "
+                              f"multiple of physics_dt {self.physics_dt} [s]")
 
 
 def initial_configuration(model: HandModel, targets: np.ndarray, iters: int = 200) -> np.ndarray:
@@ -175,7 +173,7 @@ class Recorder:
             v = self.diag[:n, col:col + width]
             out[name] = v[:, 0] if width == 1 else v
             col += width
-        for name in ("mode", "breaking", "gait_event"):
+        for name in ("mode", "breaking", "gait_event", "faults"):
             out[name] = out[name].astype(int)
         for name in ("lp_ok", "qp_ok", "lp_repaired", "manipulating"):
             out[name] = out[name].astype(bool)
@@ -227,8 +225,51 @@ def _gaits(s: dict) -> list[tuple[int, int, int]]:
     return out
 
 
+def _runs(flag: np.ndarray) -> list[tuple[int, int]]:
+    """(start, end) index pairs (end exclusive) of the runs of True in ``flag``."""
+    f = np.concatenate(([False], np.asarray(flag, bool), [False]))
+    edges = np.flatnonzero(f[1:] != f[:-1])
+    return list(zip(edges[::2].tolist(), edges[1::2].tolist()))
+
+
+def fault_summary(s: dict, control_dt: float) -> dict:
+    """Contact and solver/numeric fault figures of a run (issue #8), from the series
+    alone (so a run over a transport gets the same): see the "Faults" part of
+    :mod:`stack.controller`.
+
+    - ``lost_episodes``: entries into LOST (< 3 fingers in contact), ``regrasps``: LOST
+      episodes that ended with ≥ 3 contacts (HOLD), ``lost_s_max``: longest LOST
+      episode [s] (0 without any);
+    - ``fallback_holds``: FALLBACK HOLD episodes (persistent force-QP failure),
+      ``fallback_hold_s``: their total duration [s];
+    - ``nonfinite_obs``, ``math_faults``, ``nonfinite_guards``: ticks answered with the
+      last finite command (non-finite observation, invalid data in the math), ticks
+      whose torque had non-finite entries replaced and ticks whose torque was saturated
+      to the joint effort limits.
+    """
+    mode = s["mode"]
+    lost = mode == int(Mode.LOST)
+    lost_runs = _runs(lost)
+    n = len(mode)
+    faults = s.get("faults", np.zeros(n, int))
+    hold = (faults & FAULT_BITS["fallback_hold"]) != 0
+    return {
+        "lost_episodes": len(lost_runs),
+        "regrasps": int(sum(e < n and mode[e] == int(Mode.HOLD) for _, e in lost_runs)),
+        "lost_s_max": max(((e - b) * control_dt for b, e in lost_runs), default=0.0),
+        "fallback_holds": len(_runs(hold)),
+        "fallback_hold_s": float(hold.sum() * control_dt),
+        "nonfinite_obs": int(((faults & FAULT_BITS["nonfinite_obs"]) != 0).sum()),
+        "math_faults": int(((faults & FAULT_BITS["math_fault"]) != 0).sum()),
+        "nonfinite_guards": int(((faults & FAULT_BITS["nonfinite_guard"]) != 0).sum()),
+        "torque_clips": int(((faults & FAULT_BITS["torque_clip"]) != 0).sum()),
+        "kinematics_faults": int(((faults & FAULT_BITS["kinematics_fault"]) != 0).sum()),
+    }
+
+
 def summarize(spec: ExperimentSpec, s: dict) -> dict:
-    """The run summary (issue #4 fields, SI units) from the recorded series."""
+    """The run summary (issue #4 fields and the issue #8 fault figures of
+    :func:`fault_summary`, SI units) from the recorded series."""
     cc = controller_config(spec)
     t = s["t"]
     mode = s["mode"]
@@ -292,6 +333,7 @@ def summarize(spec: ExperimentSpec, s: dict) -> dict:
         "lp_failures": int((~s["lp_ok"]).sum()),
         "qp_failures": int((~s["qp_ok"]).sum()),
         "lp_repaired": int(s["lp_repaired"].sum()),
+        **fault_summary(s, cc.control_dt),
         "tick_us": {"p50": pct(tick_us, 50), "p99": pct(tick_us, 99), "max": float(tick_us.max())},
         "stage_us_p50": {k: pct(s[f"t_{k}"] * 1e6, 50) for k in ("kinematics", "quality", "lp", "qp")},
         "mass_error": spec.mass_error,

@@ -8,13 +8,14 @@ One call, :meth:`Plant.step`, applies a torque command, advances one control per
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
+from .config import (FINITE, INDEX, NON_NEGATIVE, POSITIVE, UNIT_OPEN, ConfigError, check_fields,
+                     spec_field)
 from .messages import Observation, Tactile, TorqueCommand
 from .model import DEFAULT_URDF, FINGERS, JOINT_NAMES, TIP_LINKS
 
@@ -41,23 +42,16 @@ class ObjectSpec:
         xy: Initial position on the table [m].
     """
 
-    shape: str = "cylinder"
-    radius: float = 0.040
-    height: float = 0.100
-    semi_axes: tuple[float, float, float] = (0.052, 0.046, 0.046)
-    mass: float = 0.5
-    friction: float = 1.0
-    xy: tuple[float, float] = (0.0, 0.0)
+    shape: str = spec_field("cylinder", ("cylinder", "ellipsoid"))
+    radius: float = spec_field(0.040, POSITIVE)
+    height: float = spec_field(0.100, POSITIVE)
+    semi_axes: tuple[float, float, float] = spec_field((0.052, 0.046, 0.046), POSITIVE)
+    mass: float = spec_field(0.5, POSITIVE)
+    friction: float = spec_field(1.0, POSITIVE)
+    xy: tuple[float, float] = spec_field((0.0, 0.0), FINITE)
 
     def __post_init__(self) -> None:
-        if self.shape not in ("cylinder", "ellipsoid"):
-            raise ValueError(f"object shape must be 'cylinder' or 'ellipsoid', got {self.shape!r}")
-        for name in ("radius", "height", "mass", "friction"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"object {name} must be a positive finite number, got {v}")
-        if len(self.semi_axes) != 3 or not all(math.isfinite(v) and v > 0 for v in self.semi_axes):
-            raise ValueError(f"object semi_axes must be 3 positive numbers, got {self.semi_axes}")
+        check_fields(self)  # ConfigError (a ValueError) naming the field and its range
 
     @property
     def half_height(self) -> float:
@@ -82,40 +76,69 @@ class ActuatorSpec:
         effort: Torque limit [N·m].
     """
 
-    time_constant: float = 0.010
-    kp: float = 5.0
-    ki: float = 50.0
-    kd: float = 0.0
-    back_emf: float = 0.02
-    effort: float = 2.0
+    time_constant: float = spec_field(0.010, POSITIVE)
+    kp: float = spec_field(5.0, NON_NEGATIVE)
+    ki: float = spec_field(50.0, NON_NEGATIVE)
+    kd: float = spec_field(0.0, NON_NEGATIVE)
+    back_emf: float = spec_field(0.02, NON_NEGATIVE)
+    effort: float = spec_field(2.0, POSITIVE)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 @dataclass(frozen=True)
 class ContactSpec:
-    """MuJoCo contact settings for fingertip–object contacts (see urdf/hand4/README.md)."""
+    """MuJoCo contact settings for fingertip–object contacts (see urdf/hand4/README.md).
 
-    condim: int = 4
-    torsional: float = 0.005
-    solref: tuple[float, float] = (0.004, 1.0)
-    solimp: tuple[float, float, float, float, float] = (0.95, 0.99, 0.001, 0.5, 2.0)
-    cone: str = "elliptic"
-    impratio: float = 10.0
-    noslip_iterations: int = 0
+    Attributes:
+        condim: Contact dimensionality (MuJoCo: 1, 3, 4 or 6).
+        torsional: Torsional friction coefficient [m].
+        solref: (time constant [s], damping ratio [1]) of the contact softness, both > 0.
+        solimp: (d_min, d_max, width [m], midpoint, power): d_min, d_max, midpoint in
+            (0, 1), width > 0, power ≥ 1.
+        cone: Friction cone, ``"elliptic"`` or ``"pyramidal"``.
+        impratio: Frictional-to-normal impedance ratio (> 0).
+        noslip_iterations: MuJoCo noslip solver iterations (≥ 0).
+    """
+
+    condim: int = spec_field(4, (1, 3, 4, 6))
+    torsional: float = spec_field(0.005, NON_NEGATIVE)
+    solref: tuple[float, float] = spec_field((0.004, 1.0), POSITIVE)
+    solimp: tuple[float, float, float, float, float] = spec_field((0.95, 0.99, 0.001, 0.5, 2.0), POSITIVE)
+    cone: str = spec_field("elliptic", ("elliptic", "pyramidal"))
+    impratio: float = spec_field(10.0, POSITIVE)
+    noslip_iterations: int = spec_field(0, INDEX)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        d_min, d_max, _, mid, power = self.solimp
+        if not (d_min in UNIT_OPEN and d_max in UNIT_OPEN and mid in UNIT_OPEN and power >= 1):
+            raise ConfigError(f"ContactSpec.solimp: need d_min, d_max, midpoint in {UNIT_OPEN} and "
+                              f"power >= 1, got {self.solimp!r}")
 
 
 @dataclass(frozen=True)
 class Disturbance:
-    """An external force on the object's centre of mass.
+    """An external force on a body's centre of mass (MuJoCo ``xfrc_applied``: a physical
+    push or pull, no kinematic override), active for ``start ≤ t < start + duration``.
 
     Attributes:
         force: World-frame force [N].
         start: Start time [s].
         duration: Duration [s].
+        body: MuJoCo body name: ``"object"`` or a hand link (e.g. a fingertip,
+            :data:`stack.model.TIP_LINKS`); only :attr:`PlantConfig.disturbances` may
+            name another body than the object.
     """
 
-    force: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    start: float = 0.0
-    duration: float = 0.0
+    force: tuple[float, float, float] = spec_field((0.0, 0.0, 0.0), FINITE)
+    start: float = spec_field(0.0, NON_NEGATIVE)
+    duration: float = spec_field(0.0, NON_NEGATIVE)
+    body: str = spec_field("object")
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 @dataclass(frozen=True)
@@ -128,23 +151,36 @@ class PlantConfig:
         object: The object.
         actuator: Motors and torque loop.
         contact: Contact settings.
-        disturbance: Optional push on the object.
+        disturbance: Optional push on the object (the experiment's ``disturbance_n``).
+        disturbances: Further external forces, each on a named body (e.g. pulling
+            fingertips off the object in fault tests); forces on the same body add up.
         urdf: The hand URDF.
         seed: Seed of the sensor-noise generator.
         torque_noise: Standard deviation of torque-sensor noise [N·m].
         armature: Reflected rotor inertia per joint [kg·m²].
     """
 
-    physics_dt: float = 0.0005
-    control_dt: float = 0.002
+    physics_dt: float = spec_field(0.0005, POSITIVE)
+    control_dt: float = spec_field(0.002, POSITIVE)
     object: ObjectSpec = field(default_factory=ObjectSpec)
     actuator: ActuatorSpec = field(default_factory=ActuatorSpec)
     contact: ContactSpec = field(default_factory=ContactSpec)
     disturbance: Disturbance = field(default_factory=Disturbance)
+    disturbances: tuple[Disturbance, ...] = ()
     urdf: Path = DEFAULT_URDF
-    seed: int = 0
-    torque_noise: float = 0.0
-    armature: float = ARMATURE
+    seed: int = spec_field(0, INDEX)
+    torque_noise: float = spec_field(0.0, NON_NEGATIVE)
+    armature: float = spec_field(ARMATURE, NON_NEGATIVE)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        if self.disturbance.body != "object":
+            raise ConfigError(f"PlantConfig.disturbance.body must be 'object' (use PlantConfig.disturbances "
+                              f"for other bodies), got {self.disturbance.body!r}")
+        if not all(isinstance(d, Disturbance) for d in self.disturbances):
+            raise ConfigError(f"PlantConfig.disturbances: expected a tuple of Disturbance, got {self.disturbances!r}")
+        if isinstance(self.disturbances, list):
+            object.__setattr__(self, "disturbances", tuple(self.disturbances))
 
     @property
     def substeps(self) -> int:
@@ -278,6 +314,25 @@ class Plant:
         self.rng = np.random.default_rng(self.config.seed)
         self.tick = 0
         self._force6 = np.zeros(6)
+        # further disturbances: (body id, force (3,) [N], start [s], end [s])
+        self._pushes: list[tuple[int, np.ndarray, float, float]] = []
+        self._push_bodies: list[int] = []
+        for dist in self.config.disturbances:
+            self.push(dist)
+
+    def push(self, dist: Disturbance) -> None:
+        """Add an external force on ``dist.body`` (times are simulation times [s]), on top
+        of :attr:`PlantConfig.disturbances` (e.g. pulling a fingertip off the object from
+        a test, at a time and in a direction known only while running)."""
+        if not isinstance(dist, Disturbance):
+            raise TypeError(f"expected a Disturbance, got {type(dist).__name__}")
+        m = self.model
+        bid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, dist.body)
+        if bid < 0:
+            names = sorted(m.body(i).name for i in range(1, m.nbody))
+            raise ConfigError(f"Disturbance.body: unknown body {dist.body!r}; valid: {names}")
+        self._pushes.append((bid, np.array(dist.force, dtype=float), dist.start, dist.start + dist.duration))
+        self._push_bodies = sorted({b for b, *_ in self._pushes} - {self.object_body})
 
     def reset(self, q0: np.ndarray) -> Observation:
         """Put the hand at joint angles ``q0`` (hand order) [rad], the object at rest on the
@@ -307,6 +362,11 @@ class Plant:
         for _ in range(self.substeps):
             active = dist.start <= d.time < dist.start + dist.duration
             d.xfrc_applied[self.object_body, :3] = dist.force if active else 0.0
+            if self._pushes:
+                d.xfrc_applied[self._push_bodies, :3] = 0.0
+                for bid, force, t0, t1 in self._pushes:
+                    if t0 <= d.time < t1:
+                        d.xfrc_applied[bid, :3] += force
             applied = self.loop.step(tau, dt, d.qvel[self.dof_adr])
             d.ctrl[self.act_ids] = applied
             mujoco.mj_step(m, d)

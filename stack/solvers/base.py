@@ -13,17 +13,76 @@ problem size changes; :meth:`reset` drops the warm start (the next call is a col
 Every backend returns a :class:`Solution` whose ``x`` is a fresh array owned by the caller
 (the libraries return views that their next solve overwrites) and whose ``solve_time_s``
 is the wall time of update + solve + copy measured with :func:`time.perf_counter`.
+
+Faults never raise and never return a non-finite ``x`` (issue #8):
+
+- non-finite problem data (NaN/Inf in the arrays a backend uses: the problem classes
+  validate at construction, but their arrays are mutable numpy arrays) → status
+  ``"invalid"``, ``x = None``; the data is not passed to the library (PIQP accepts NaN
+  bounds silently, ProxQP/PIQP run to ``max_iter`` on NaN costs, ``nnls`` raises) and the
+  warm start is kept;
+- contradictory bounds (``ub < lb``) or an equality plane that misses the box →
+  ``"infeasible"``, ``x = None``;
+- a library result with a non-finite ``x`` → ``"error"``, ``x = None``.
 """
 
 from __future__ import annotations
 
 import abc
 import inspect
+import math
+import time
+
+import numpy as np
 
 from .problems import BoxQP, LinearProgram, Solution
 
-#: Status strings a backend may report in :attr:`Solution.status`.
-STATUSES = ("solved", "infeasible", "max_iter", "error")
+#: Status strings a backend may report in :attr:`Solution.status`: ``"invalid"`` is
+#: non-finite problem data (see the module doc), ``"error"`` any other library failure.
+STATUSES = ("solved", "infeasible", "max_iter", "error", "invalid")
+
+
+def _nonfinite(**arrays: np.ndarray) -> str:
+    """Message naming the non-finite entries of ``arrays`` (slow path, only on failure)."""
+    parts = []
+    for name, arr in arrays.items():
+        bad = np.flatnonzero(~np.isfinite(np.asarray(arr, dtype=float)))
+        if bad.size:
+            parts.append(f"{name}[{', '.join(str(int(i)) for i in bad[:4])}{', ...' if bad.size > 4 else ''}]")
+    return "non-finite problem data: " + ", ".join(parts)
+
+
+def check_lp(problem: LinearProgram) -> tuple[str, str] | None:
+    """``None`` if the gait LP's data is usable, else ``(status, message)``: ``"invalid"``
+    for NaN/Inf in ``c, a_eq, b_eq, lb, ub``, ``"infeasible"`` for ``ub < lb``.
+
+    One ``isfinite`` over the concatenated data (≈ 2 µs) on the hot path.
+    """
+    c, a, lb, ub = problem.c, problem.a_eq, problem.lb, problem.ub
+    if not (np.isfinite(np.concatenate((c, a, lb, ub))).all() and math.isfinite(problem.b_eq)):
+        return "invalid", _nonfinite(c=c, a_eq=a, b_eq=[problem.b_eq], lb=lb, ub=ub)
+    if not (ub >= lb).all():
+        return "infeasible", f"contradictory bounds: ub < lb at {np.flatnonzero(ub < lb).tolist()}"
+    return None
+
+
+def check_qp(problem: BoxQP, least_squares: bool = False) -> tuple[str, str] | None:
+    """``None`` if the force QP's data is usable, else ``(status, message)``.
+
+    Checks the arrays the backend passes on: ``H, g`` (``least_squares=False``) or
+    ``A, b`` (``True``: the NNLS backend), and ``lb`` (finite), ``ub`` (finite or
+    ``+inf``, ``≥ lb``). ``"invalid"`` for NaN/Inf data, ``"infeasible"`` for ``ub < lb``.
+    Two reductions (≈ 3 µs) on the hot path; the message is built only on failure.
+    """
+    lb, ub = problem.lb, problem.ub
+    m1, m2 = (problem.A, problem.b) if least_squares else (problem.H, problem.g)
+    if np.isfinite(np.concatenate((m1.ravel(), m2, lb))).all() and (ub >= lb).all():
+        return None
+    names = ("A", "b") if least_squares else ("H", "g")
+    if not np.isfinite(np.concatenate((m1.ravel(), m2, lb))).all() or np.isnan(ub).any():
+        return "invalid", _nonfinite(**{names[0]: m1, names[1]: m2, "lb": lb},
+                                     ub=np.where(np.isposinf(ub), 0.0, ub))
+    return "infeasible", f"contradictory bounds: ub < lb at {np.flatnonzero(~(ub >= lb)).tolist()}"
 
 
 class _Backend(abc.ABC):
@@ -54,12 +113,25 @@ class _Backend(abc.ABC):
         args = ", ".join(f"{k}={v!r}" for k, v in self.settings().items())
         return f"{type(self).__name__}({args})"
 
+    def _rejected(self, fault: tuple[str, str], t0: float) -> Solution:
+        """The failed :class:`Solution` of a problem refused by :func:`check_lp` /
+        :func:`check_qp` (the library is not called; its warm start is kept)."""
+        status, message = fault
+        return Solution(x=None, status=status, solver=self.name,
+                        solve_time_s=time.perf_counter() - t0, message=message)
+
     def _solution(self, problem, x, status: str, iterations: int, elapsed: float,
                   message: str = "") -> Solution:
         """The :class:`Solution` of a solve: without ``x`` (or when infeasible) no
         objective and violation; otherwise ``problem.objective(x)`` and
-        ``problem.violation(x)``."""
-        if x is None or status == "infeasible":
+        ``problem.violation(x)``. A non-finite ``x`` is dropped; a ``"solved"`` one becomes
+        status ``"error"``."""
+        if x is not None and not np.isfinite(x).all():
+            x = None
+            message = f"non-finite x from the library{': ' + message if message else ''}"
+            if status == "solved":
+                status = "error"
+        if x is None or status in ("infeasible", "invalid"):
             return Solution(x=None, status=status, solver=self.name, iterations=iterations,
                             solve_time_s=elapsed, message=message)
         return Solution(x=x, status=status, solver=self.name, objective=problem.objective(x),

@@ -5,6 +5,8 @@
 
 Both are closed-form / finite active-set methods: no tolerances to tune, and they serve
 as ground truth for the iterative backends (:mod:`.proxsuite_backend`, :mod:`.piqp_backend`).
+Non-finite data gives status ``"invalid"`` (``nnls`` would raise on it; the vertex
+enumeration would report a NaN LP "infeasible" or "solve" it), see :mod:`.base`.
 """
 
 from __future__ import annotations
@@ -15,8 +17,7 @@ import time
 import numpy as np
 from scipy.optimize import nnls
 
-from .base import LPSolver, QPSolver
-
+from .base import LPSolver, QPSolver, check_lp, check_qp
 from .problems import BoxQP, LinearProgram, ProblemError, Solution
 
 #: Largest number of LP variables the enumeration accepts (n · 2ⁿ⁻¹ box edges).
@@ -179,6 +180,9 @@ class ExactLP(LPSolver):
 
     def solve(self, problem: LinearProgram) -> Solution:
         t0 = time.perf_counter()
+        fault = check_lp(problem)
+        if fault is not None:
+            return self._rejected(fault, t0)
         n = problem.n
         if n > MAX_LP_VARIABLES:
             raise ProblemError(
@@ -258,6 +262,9 @@ class ExactQP(QPSolver):
 
     def solve(self, problem: BoxQP) -> Solution:
         t0 = time.perf_counter()
+        fault = check_qp(problem, least_squares=True)
+        if fault is not None:
+            return self._rejected(fault, t0)
         free = self.free_mask(problem)
         x = np.zeros(problem.n)
         status, message = "solved", ""

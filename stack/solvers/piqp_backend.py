@@ -34,8 +34,11 @@ PIQP 0.7 quirk: ``setup``/``update`` with mismatched dimensions do **not** raise
 print e.g. "P has wrong dimensions" to stderr and return. A following ``solve()`` then
 re-solves the previous problem and reports PIQP_SOLVED with the *old* x, or, after a
 failed ``setup``, prints "Solver not setup yet" and segfaults. NaN bounds are accepted
-silently too. This backend therefore runs ``setup`` again whenever n changes, and relies
-on :class:`LinearProgram` / :class:`BoxQP` for consistent shapes and non-NaN data.
+silently too. This backend therefore runs ``setup`` again whenever n changes, relies on
+:class:`LinearProgram` / :class:`BoxQP` for consistent shapes, and checks the data of
+every solve (:func:`.base.check_lp` / :func:`.base.check_qp`): NaN/Inf gives status
+``"invalid"`` without calling PIQP (on NaN costs PIQP runs to ``max_iter``, NaN bounds it
+"solves").
 """
 
 from __future__ import annotations
@@ -45,7 +48,7 @@ import time
 import numpy as np
 import piqp
 
-from .base import LPSolver, QPSolver
+from .base import LPSolver, QPSolver, check_lp, check_qp
 from .problems import BoxQP, LinearProgram, Solution
 
 _STATUS = {
@@ -167,6 +170,9 @@ class PiqpLP(_PiqpBackend, LPSolver):
 
     def solve(self, problem: LinearProgram) -> Solution:
         t0 = time.perf_counter()
+        fault = check_lp(problem)
+        if fault is not None:
+            return self._rejected(fault, t0)
         n = problem.n
         P = self._P
         if P is None or P.shape[0] != n:
@@ -214,6 +220,9 @@ class PiqpQP(_PiqpBackend, QPSolver):
 
     def solve(self, problem: BoxQP) -> Solution:
         t0 = time.perf_counter()
+        fault = check_qp(problem)
+        if fault is not None:
+            return self._rejected(fault, t0)
         status, x, iters, msg = self._run(
             problem.n, 0, problem.H.T, problem.g, None, None, problem.lb, problem.ub
         )

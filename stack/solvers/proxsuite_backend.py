@@ -55,6 +55,10 @@ With ``eps_primal_inf = 0`` ProxQP does not declare an LP infeasible: it runs to
 :meth:`LinearProgram.is_feasible` (interval arithmetic, only on that slow path) and
 reported ``"infeasible"`` (without a cold retry) when the plane misses the box.
 
+Non-finite data (NaN/Inf in ``H, g, c, a_eq, b_eq`` or the bounds) is refused before
+ProxQP sees it (status ``"invalid"``, :func:`.base.check_lp` / :func:`.base.check_qp`):
+ProxQP runs to ``max_iter`` on NaN costs and "solves" with NaN bounds.
+
 Infinite upper bounds (``ub = +inf`` of the force QP): ProxQP represents a missing bound
 internally by ``sqrt(DBL_MAX) ≈ 1.34e154`` (``proxsuite::helpers::infinite_bound``) and
 clips bounds to it in its duality-gap computation. ``np.inf`` works in the box in 0.8.0,
@@ -69,7 +73,7 @@ import time
 import numpy as np
 from proxsuite import proxqp
 
-from .base import LPSolver, QPSolver
+from .base import LPSolver, QPSolver, check_lp, check_qp
 from .problems import BoxQP, LinearProgram, Solution
 
 _STATUS = {
@@ -289,6 +293,9 @@ class ProxsuiteLP(_ProxsuiteBackend, LPSolver):
 
     def solve(self, problem: LinearProgram) -> Solution:
         t0 = time.perf_counter()
+        fault = check_lp(problem)
+        if fault is not None:
+            return self._rejected(fault, t0)
         n = problem.n
         b = self._b
         b[0] = problem.b_eq
@@ -351,6 +358,9 @@ class ProxsuiteQP(_ProxsuiteBackend, QPSolver):
 
     def solve(self, problem: BoxQP) -> Solution:
         t0 = time.perf_counter()
+        fault = check_qp(problem)
+        if fault is not None:
+            return self._rejected(fault, t0)
         l_box, u_box = self._box(problem.lb, problem.ub)
         status, x, iters, msg = self._run(
             problem.n, 0, problem.H, problem.g, None, None, l_box, u_box

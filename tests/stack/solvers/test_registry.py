@@ -124,3 +124,97 @@ def test_problem_arrays_are_not_modified(name):
     make_qp_solver(name).solve(p_qp)
     for a, b in zip(before, (p_qp.A, p_qp.b, p_qp.lb, p_qp.ub, p_qp.H, p_qp.g)):
         np.testing.assert_array_equal(a, b)
+
+
+# ---------------------------------------------------------------------------- faults
+# Issue #8: bad data gives a failed Solution with a meaningful status, never an
+# exception or a non-finite x. The problem classes validate at construction, but their
+# arrays are mutable: the tests corrupt them afterwards, as a bug upstream could.
+
+LP_FIELDS = ("c", "a_eq", "lb", "ub")
+#: The arrays each QP backend hands to its library (the others are derived / unused).
+QP_FIELDS = {"exact": ("A", "b", "lb", "ub"), "proxsuite": ("H", "g", "lb", "ub"),
+             "piqp": ("H", "g", "lb", "ub")}
+
+
+def _assert_failed(sol, status: str, name: str) -> None:
+    assert sol.status == status and sol.status in STATUSES, (sol.status, sol.message)
+    assert sol.x is None and not sol.success and sol.solver == name
+    assert np.isnan(sol.objective) and np.isnan(sol.violation)
+    assert sol.message
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+@pytest.mark.parametrize("field", LP_FIELDS)
+@pytest.mark.parametrize("name", NAMES)
+def test_lp_nonfinite_data_is_invalid_and_keeps_the_warm_start(name, field, bad):
+    p1, p2 = _lp_pair()
+    solver = make_lp_solver(name)
+    ref = solver.solve(p1)
+    getattr(p2, field)[1] = bad
+    sol = solver.solve(p2)
+    _assert_failed(sol, "invalid", name)
+    assert f"{field}[1]" in sol.message
+    again = solver.solve(p1)  # the library never saw the bad data
+    assert again.status == "solved"
+    np.testing.assert_allclose(again.x, ref.x, atol=REPEAT_TOL)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_lp_nonfinite_b_eq_is_invalid(name):
+    p, _ = _lp_pair()
+    object.__setattr__(p, "b_eq", float("nan"))
+    _assert_failed(make_lp_solver(name).solve(p), "invalid", name)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+@pytest.mark.parametrize("name", NAMES)
+def test_qp_nonfinite_data_is_invalid(name, bad):
+    for field in QP_FIELDS[name]:
+        if field == "ub" and bad == np.inf:
+            continue  # +inf is a valid upper bound (eq. 12e)
+        p, _ = _qp_pair()
+        solver = make_qp_solver(name)
+        getattr(p, field).flat[2] = bad
+        sol = solver.solve(p)
+        _assert_failed(sol, "invalid", name)
+        assert f"{field}[2]" in sol.message, sol.message
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_contradictory_bounds_are_infeasible(name):
+    lp, _ = _lp_pair()
+    ub = lp.ub.copy()
+    ub[0] = lp.lb[0] - 0.1
+    object.__setattr__(lp, "ub", ub)
+    _assert_failed(make_lp_solver(name).solve(lp), "infeasible", name)
+    qp, _ = _qp_pair()
+    ub = qp.ub.copy()
+    ub[3] = -1.0  # < lb = 0
+    object.__setattr__(qp, "ub", ub)
+    sol = make_qp_solver(name).solve(qp)
+    _assert_failed(sol, "infeasible", name)
+    assert "[3]" in sol.message
+
+
+@pytest.mark.parametrize("name", ["proxsuite", "piqp"])
+def test_tiny_iteration_cap_is_max_iter(name):
+    lp = make_lp_solver(name, max_iter=1, **({"max_iter_in": 1} if name == "proxsuite" else {}))
+    qp = make_qp_solver(name, max_iter=1, **({"max_iter_in": 1} if name == "proxsuite" else {}))
+    p_lp, _ = _lp_pair()
+    p_qp, _ = _qp_pair()
+    for sol in (lp.solve(p_lp), qp.solve(p_qp)):
+        # the last iterate may come along (finite), but the solve counts as failed
+        assert sol.status == "max_iter" and not sol.success, (sol.status, sol.message)
+        assert sol.x is None or np.isfinite(sol.x).all()
+
+
+def test_nonfinite_library_result_is_an_error():
+    """A library that returns NaN x with "solved" (any backend, via the shared helper)."""
+    p, _ = _lp_pair()
+    solver = make_lp_solver("piqp")
+    sol = solver._solution(p, np.array([0.0, np.nan, 0.0]), "solved", 3, 1e-6)
+    _assert_failed(sol, "error", "piqp")
+    assert "non-finite x" in sol.message
+    sol = solver._solution(p, np.array([np.inf, 0.0, 0.0]), "max_iter", 3, 1e-6)
+    assert sol.status == "max_iter" and sol.x is None

@@ -1,0 +1,427 @@
+"""Issue #8, reliability: forced solver, numeric and contact faults in the closed loop.
+
+Each test forces one fault class on the default task (cylinder, piqp; grasp ≈ 0.24 s,
+lift 1 s, rotation from ≈ 1.7 s, first gait at ≈ 4.35 s) and checks the fallback
+defined in :mod:`stack.controller` ("Faults"): what the controller outputs, what it
+counts in ``counters``, and that the object is still held. Numbers measured with these
+exact scenarios are in the comments next to the tolerances.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from stack.config import ControllerConfig
+from stack.controller import FAULT_BITS, DualStageController, Mode
+from stack.experiment import ExperimentSpec, fault_summary, plant_config, start_configuration
+from stack.model import TIP_LINKS, HandModel
+from stack.plant import Disturbance, Plant
+from stack.solvers import make_lp_solver, make_qp_solver
+from stack.solvers.problems import BoxQP, LinearProgram
+
+#: Largest position / orientation error while and after a fault that the grasp survives
+#: [m, rad] (nominal after settling: 3.3 mm, 5.7 mrad; Sec. 6.3: 5 mm, 0.02 rad).
+HELD_POS = 0.005
+HELD_ORI = 0.02
+#: Largest drop of the object during a survived fault [m].
+HELD_DROP = 0.002
+#: Slack of time comparisons against the tick grid [s].
+EPS = 1e-9
+
+
+class Loop:
+    """Plant + controller in lockstep with a per-tick hook and a log of what matters."""
+
+    def __init__(self, solver: str = "piqp", config: ControllerConfig | None = None) -> None:
+        spec = ExperimentSpec()
+        self.plant = Plant(plant_config(spec))
+        model = HandModel(self.plant.config.urdf, armature=spec.armature)
+        self.ctrl = DualStageController(config or ControllerConfig(solver=solver), model)
+        self.obs = self.plant.reset(start_configuration(spec, model))
+        self.rows: list[tuple] = []
+        self.events: list[tuple[float, str]] = []
+        self.statuses: set[tuple[str, str]] = set()
+        self.taus: list[np.ndarray] = []
+
+    def run(self, until: float, hook=None) -> None:
+        """Step until simulated time ``until`` [s]; ``hook(loop, obs)`` may return a
+        replacement observation (fault injection) or None."""
+        while self.obs.t < until - 1e-9:
+            obs = self.obs
+            if hook is not None:
+                obs = hook(self, obs) or obs
+            cmd, d = self.ctrl.step(obs)
+            e = d.pose_error
+            self.rows.append((self.obs.t, int(d.mode), float(self.obs.object_pos[2]), d.faults,
+                              int(d.in_contact.sum()), float(np.linalg.norm(e[:3])), float(np.linalg.norm(e[3:]))))
+            self.taus.append(cmd.tau.copy())
+            if d.gait_event:
+                self.events.append((self.obs.t, d.gait_event))
+            self.statuses.add((d.lp_status, d.qp_status))
+            self.obs = self.plant.step(cmd)
+
+    def log(self) -> dict[str, np.ndarray]:
+        cols = ("t", "mode", "z", "faults", "n_contact", "pos_err", "ori_err")
+        out = {k: np.array([r[i] for r in self.rows]) for i, k in enumerate(cols)}
+        out["tau"] = np.array(self.taus)
+        return out
+
+    def window(self, t0: float, t1: float = math.inf) -> dict[str, np.ndarray]:
+        lg = self.log()
+        w = (lg["t"] >= t0 - EPS) & (lg["t"] < t1 - EPS)
+        return {k: v[w] for k, v in lg.items()}
+
+    def assert_output_safe(self) -> None:
+        tau = self.log()["tau"]
+        assert np.isfinite(tau).all()
+        assert (np.abs(tau) <= self.ctrl.model.effort_max).all()
+
+
+class _Stop(Exception):
+    pass
+
+
+def _stop():
+    raise _Stop
+
+
+def _to_gait(loop: Loop) -> float:
+    try:
+        loop.run(5.0, lambda lp, obs: _stop() if lp.ctrl.mode == Mode.GAIT else None)
+    except _Stop:
+        return loop.obs.t
+    raise AssertionError("no gait by 5 s")
+
+
+def _held(loop: Loop, t0: float, z_before: float) -> dict:
+    """Figures of the grasp from ``t0`` on; asserts it was held."""
+    w = loop.window(t0)
+    figs = {"pos": np.nanmax(w["pos_err"]), "ori": np.nanmax(w["ori_err"]), "drop": z_before - w["z"].min()}
+    assert figs["pos"] < HELD_POS and figs["ori"] < HELD_ORI and figs["drop"] < HELD_DROP, figs
+    assert w["n_contact"][-1] >= 3 and w["mode"][-1] in (Mode.HOLD, Mode.GAIT)
+    return figs
+
+
+def _swap(loop: Loop, t0: float, t1: float, lp=None, qp=None):
+    """A hook that replaces the controller's solvers by ``lp(original)`` /
+    ``qp(original)`` for ``t0 ≤ t < t1`` and records the counters around it."""
+    state: dict = {}
+
+    def hook(lp_, obs):
+        c = lp_.ctrl
+        if "saved" not in state and obs.t >= t0 - EPS:
+            state["saved"] = (c.lp_solver, c.qp_solver)
+            state["before"] = dict(c.counters)
+            if lp is not None:
+                c.lp_solver = lp(c.lp_solver)
+            if qp is not None:
+                c.qp_solver = qp(c.qp_solver)
+        elif "saved" in state and "after" not in state and obs.t >= t1 - EPS:
+            c.lp_solver, c.qp_solver = state["saved"]
+            state["after"] = dict(c.counters)
+
+    return hook, state
+
+
+def _delta(state: dict) -> dict:
+    b, a = state["before"], state["after"]
+    return {k: a[k] - b[k] for k in a if a[k] != b[k]}
+
+
+class _Proxy:
+    """Wraps a real backend and alters each problem before handing it on."""
+
+    name = "proxy"
+
+    def __init__(self, inner, alter) -> None:
+        self.inner, self.alter = inner, alter
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def solve(self, problem):
+        return self.inner.solve(self.alter(problem))
+
+
+def _plane_off_the_box(p: LinearProgram) -> LinearProgram:
+    """(8c) moved beyond the box's reach: an infeasible LP the backend must detect."""
+    reach = float(np.abs(p.a_eq) @ np.maximum(np.abs(p.lb), np.abs(p.ub)))
+    return LinearProgram(p.c, p.a_eq, reach + 1.0, p.lb, p.ub)
+
+
+def _contradictory(p: BoxQP) -> BoxQP:
+    """ub < lb on one pyramid coefficient (BoxQP refuses it at construction)."""
+    ub = p.ub.copy()
+    ub[0] = -1.0
+    object.__setattr__(p, "ub", ub)
+    return p
+
+
+def _nan_in(field: str):
+    def alter(p):
+        getattr(p, field).flat[0] = np.nan
+        return p
+    return alter
+
+
+# ------------------------------------------------------------------ solver faults
+def test_infeasible_lp_aborts_the_gait_and_contradictory_qp_holds():
+    loop = Loop()
+    t_gait = _to_gait(loop)
+    z0 = loop.obs.object_pos[2]
+    # (a) LP (8) infeasible for 0.1 s during the gait: previous q̇ for 10 ticks, then abort
+    hook, lp_state = _swap(loop, t_gait + 0.05, t_gait + 0.15, lp=lambda s: _Proxy(s, _plane_off_the_box))
+    loop.run(t_gait + 0.3, hook)
+    assert ("infeasible", "solved") in loop.statuses
+    cfg = loop.ctrl.config.fault
+    assert _delta(lp_state) == {"lp_fail": cfg.lp_fail_abort_ticks, "lp_fail_aborts": 1, "gait_aborts": 1}
+    assert [e for _, e in loop.events] == ["start", "abort"]
+    assert loop.events[1][0] == pytest.approx(t_gait + 0.05 + (cfg.lp_fail_abort_ticks - 1) * 0.002, abs=1e-9)
+    # (b) QP (12) with contradictory bounds for 0.1 s in HOLD: previous forces, then
+    # FALLBACK HOLD (closed-form forces) from the 10th failed tick on
+    t1 = loop.obs.t + 0.05
+    hook, qp_state = _swap(loop, t1, t1 + 0.1, qp=lambda s: _Proxy(s, _contradictory))
+    loop.run(t1 + 0.6, hook)
+    assert ("", "infeasible") in loop.statuses
+    n = 50  # ticks of the window
+    assert _delta(qp_state) == {"qp_fail": n, "fallback_holds": 1,
+                                "fallback_hold_ticks": n - cfg.qp_fail_hold_ticks + 1}
+    w = loop.window(t1, t1 + 0.1)
+    assert (w["faults"] & FAULT_BITS["qp_fail"]).all()
+    assert ((w["faults"] & FAULT_BITS["fallback_hold"]) != 0).sum() == n - cfg.qp_fail_hold_ticks + 1
+    assert not loop.ctrl.fallback_hold  # ended by the first solved QP
+    loop.assert_output_safe()
+    _held(loop, t_gait, z0)  # measured: 2.6 mm, 5.7 mrad, no drop
+    assert loop.ctrl.counters["lost_episodes"] == 0
+
+
+def test_max_iter_of_real_backends_escalates_and_recovers():
+    """PIQP with max_iter = 1 for LP and QP from 50 ms into a gait, for 1 s (500 ticks)."""
+    loop = Loop("piqp")
+    t_gait = _to_gait(loop)
+    z0 = loop.obs.object_pos[2]
+    t0, n = t_gait + 0.05, 500
+    hook, state = _swap(loop, t0, t0 + n * 0.002, lp=lambda s: make_lp_solver("piqp", max_iter=1),
+                        qp=lambda s: make_qp_solver("piqp", max_iter=1))
+    loop.run(t0 + 1.9, hook)
+    assert {("max_iter", "max_iter"), ("", "max_iter")} <= loop.statuses
+    d = _delta(state)
+    cfg = loop.ctrl.config.fault
+    assert d["lp_fail"] == cfg.lp_fail_abort_ticks and d["lp_fail_aborts"] == 1 and d["gait_aborts"] == 1
+    assert d["qp_fail"] == n and d["fallback_holds"] == 1
+    assert d["fallback_hold_ticks"] == n - cfg.qp_fail_hold_ticks + 1
+    # no gait starts while the fallback holds; gaits resume after it
+    starts = [t for t, e in loop.events if e == "start"]
+    assert not any(t0 < t < t0 + n * 0.002 for t in starts) and any(t > t0 + n * 0.002 for t in starts)
+    loop.assert_output_safe()
+    figs = _held(loop, t_gait, z0)  # measured: ≤ 2.8 mm, 5.6 mrad (2 s of failures too)
+    assert loop.ctrl.counters["lost_episodes"] == 0, figs
+
+
+def test_nan_problem_data_is_refused_by_the_backends():
+    loop = Loop("piqp")
+    t_gait = _to_gait(loop)
+    z0 = loop.obs.object_pos[2]
+    t0 = t_gait + 0.05
+    hook, state = _swap(loop, t0, t0 + 0.04, lp=lambda s: _Proxy(s, _nan_in("c")),
+                        qp=lambda s: _Proxy(s, _nan_in("H")))
+    loop.run(t0 + 0.5, hook)
+    assert ("invalid", "invalid") in loop.statuses
+    d = _delta(state)
+    assert d["qp_fail"] == 20 and d["lp_fail"] == 10 and d["lp_fail_aborts"] == 1 and d["fallback_holds"] == 1
+    loop.assert_output_safe()
+    _held(loop, t_gait, z0)
+
+
+# ----------------------------------------------------------------- numeric faults
+def _nan_jacobian(loop: Loop, finger: int, t0: float, t1: float):
+    """A model fault: finger's tip Jacobian NaN for t0 ≤ t < t1."""
+    model = loop.ctrl.model
+    kin = model.kinematics
+
+    def broken(q):
+        k = kin(q)
+        J = k.tip_jacobians.copy()
+        J[finger] = np.nan
+        return dataclasses.replace(k, tip_jacobians=J)
+
+    def hook(lp, obs):
+        if t0 - EPS <= obs.t < t1 - EPS:
+            model.kinematics = broken
+        elif "kinematics" in vars(model):
+            del model.kinematics
+
+    return hook
+
+
+@pytest.mark.parametrize("which", ["breaking", "holder"])
+def test_nan_jacobian_finger_goes_limp(which):
+    loop = Loop("piqp")
+    t_gait = _to_gait(loop)
+    z0 = loop.obs.object_pos[2]
+    b = loop.ctrl.breaking
+    finger = b if which == "breaking" else (b + 2) % 4
+    t0 = t_gait + 0.05
+    loop.run(t0 + 0.5, _nan_jacobian(loop, finger, t0, t0 + 0.2))
+    c = loop.ctrl.counters
+    assert c["kinematics_faults"] == 100
+    assert c["gait_aborts"] == 1 and loop.events[1] == (pytest.approx(t0, abs=1e-9), "abort")
+    w = loop.window(t0, t0 + 0.2)
+    assert (w["faults"] & FAULT_BITS["kinematics_fault"]).all()
+    assert (w["n_contact"] <= 3).all()  # the limp finger is not used
+    sl = slice(3 * finger, 3 * finger + 3)
+    gravity_only = loop.ctrl.model.kinematics(loop.obs.q).gravity  # check one tick after it
+    assert np.isfinite(gravity_only).all()
+    loop.assert_output_safe()
+    assert np.abs(w["tau"][:, sl]).max() < 0.1  # gravity torque only [N·m] (pressing: ~0.3)
+    _held(loop, t_gait, z0)  # measured (0.1 s and 1 s): ≤ 2.3 mm, ≤ 5.5 mrad, no LOST
+    assert c["lost_episodes"] == 0
+
+
+def test_nonfinite_observation_gets_the_last_command():
+    loop = Loop("piqp")
+    loop.run(3.0)
+    z0 = loop.obs.object_pos[2]
+    held = []
+
+    def hook(lp, obs):
+        if 3.0 <= obs.t < 3.02:  # vision dropout: NaN object position, 20 ms
+            held.append(lp.taus[-1] if not held else held[-1])
+            return dataclasses.replace(obs, object_pos=np.full(3, np.nan))
+        if 3.02 <= obs.t < 3.03:  # encoders: one NaN joint angle, 10 ms
+            q = obs.q.copy()
+            q[4] = np.inf
+            return dataclasses.replace(obs, q=q)
+
+    loop.run(3.5, hook)
+    c = loop.ctrl.counters
+    assert c["nonfinite_obs"] == 15 and c["math_faults"] == 0
+    w = loop.window(3.0, 3.03)
+    assert (w["faults"] == FAULT_BITS["nonfinite_obs"]).all()
+    np.testing.assert_array_equal(w["tau"], np.repeat(held[:1], 15, axis=0))  # the last finite command
+    assert np.isfinite(loop.ctrl.impedance.desired_wrench(np.zeros(6), np.zeros(6), 0.0, 0.5, np.zeros(3))).all()
+    loop.assert_output_safe()
+    _held(loop, 3.0, z0)  # measured: 1.6 mm, 4.8 mrad
+
+
+def test_nonfinite_first_observation_and_zero_quaternion():
+    loop = Loop("exact")
+    bad = dataclasses.replace(loop.obs, t=float("nan"))
+    cmd, d = loop.ctrl.step(bad)
+    np.testing.assert_array_equal(cmd.tau, np.zeros(12))  # no command yet: zero torque
+    assert d.faults == FAULT_BITS["nonfinite_obs"] and d.mode == Mode.APPROACH
+    loop.run(1.0)
+    assert loop.ctrl.mode == Mode.HOLD
+    last = loop.taus[-1]
+    cmd, d = loop.ctrl.step(dataclasses.replace(loop.obs, object_quat=np.zeros(4)))  # finite, invalid
+    assert d.faults == FAULT_BITS["math_fault"] and loop.ctrl.counters["math_faults"] == 1
+    assert "zero quaternion" in loop.ctrl.last_fault
+    np.testing.assert_array_equal(cmd.tau, last)
+
+
+def test_output_guard_saturates_to_the_effort_limit():
+    loop = Loop("exact")
+    loop.run(1.0)
+
+    class Huge:
+        name = "huge"
+
+        def reset(self):
+            pass
+
+        def solve(self, problem):
+            from stack.solvers.problems import Solution
+            return Solution(x=np.full(problem.n, 1e3), status="solved", solver=self.name)
+
+    loop.ctrl.qp_solver = Huge()
+    cmd, d = loop.ctrl.step(loop.obs)
+    assert d.faults & FAULT_BITS["torque_clip"] and loop.ctrl.counters["torque_clips"] == 1
+    assert np.isfinite(cmd.tau).all() and (np.abs(cmd.tau) <= loop.ctrl.model.effort_max).all()
+    assert (np.abs(cmd.tau) == loop.ctrl.model.effort_max).any()
+
+
+# ------------------------------------------------------------------ contact faults
+def _radial(loop: Loop, finger: int) -> np.ndarray:
+    """Horizontal unit vector from the object's axis to ``finger``'s tip (world)."""
+    d = loop.plant.data.xpos[loop.plant.tip_bodies[finger]] - loop.obs.object_pos
+    d[2] = 0.0
+    return d / np.linalg.norm(d)
+
+
+def _pull(loop: Loop, fingers, force: float, duration: float) -> float:
+    """Pull ``fingers`` radially off the object from the next tick on (xfrc_applied on
+    the fingertip bodies); returns the start time [s]."""
+    t0 = loop.obs.t
+    for k in fingers:
+        loop.plant.push(Disturbance(force=tuple(force * _radial(loop, k)), start=t0, duration=duration,
+                                    body=TIP_LINKS[k]))
+    return t0
+
+
+def test_holding_finger_pulled_off_mid_gait_aborts_and_the_object_stays_held():
+    loop = Loop("piqp")
+    t_gait = _to_gait(loop)
+    z0 = loop.obs.object_pos[2]
+    loop.run(t_gait + 0.1)
+    holder = (loop.ctrl.breaking + 2) % 4
+    t0 = _pull(loop, [holder], 3.0, 0.03)  # 3 N for 30 ms
+    loop.run(t0 + 1.0)
+    c = loop.ctrl.counters
+    assert c["gait_aborts"] == 1 and loop.ctrl.gait_log[0]["kind"] == "abort"
+    t_abort = loop.events[1][0]
+    assert loop.events[1][1] == "abort" and 0 <= t_abort - t0 < 0.01  # measured: 2 ms
+    w = loop.window(t0, t0 + 0.2)
+    assert w["n_contact"].min() == 3 and Mode.LOST not in w["mode"]
+    loop.assert_output_safe()
+    _held(loop, t0, z0)  # measured: 2.8 mm, 5.5 mrad, no drop
+
+
+#: Re-grasp bound after two fingers are pulled off [s] (measured 0.28 s / 0.16 s).
+REGRASP_S = 0.5
+
+
+@pytest.mark.parametrize("pair", [(0, 2), (0, 1)], ids=["opposite", "adjacent"])
+def test_two_fingers_pulled_off_lost_then_regrasped(pair):
+    """3 N on two fingertips for 30 ms at t = 3 s (rotating, all four holding)."""
+    loop = Loop("piqp")
+    loop.run(3.0)
+    z0 = loop.obs.object_pos[2]
+    t0 = _pull(loop, pair, 3.0, 0.03)
+    loop.run(t0 + 1.5)
+    lg = loop.log()
+    w = loop.window(t0)
+    lost = np.flatnonzero(w["mode"] == Mode.LOST)
+    assert lost.size and w["t"][lost[0]] - t0 < 0.01  # LOST within 10 ms (measured 4 / 2 ms)
+    t_back = w["t"][lost[-1] + 1]
+    assert t_back - t0 < REGRASP_S and w["mode"][lost[-1] + 1] == Mode.HOLD
+    assert w["n_contact"][-1] == 4 and w["mode"][-1] in (Mode.HOLD, Mode.GAIT)
+    c = loop.ctrl.counters
+    assert c["lost_episodes"] >= 1 and c["regrasps"] == c["lost_episodes"]
+    assert c["lost_ticks"] == lost.size
+    series = {"mode": lg["mode"], "faults": lg["faults"]}
+    figs = fault_summary(series, loop.ctrl.config.control_dt)
+    assert figs["lost_episodes"] == c["lost_episodes"] and figs["regrasps"] == c["regrasps"]
+    assert figs["torque_clips"] == c["torque_clips"]
+    loop.assert_output_safe()
+    if pair == (0, 2):  # the two others pinch it: held
+        assert c["lost_episodes"] == 1  # measured: 1 episode, 0.28 s, 0.7 mm drop, 1.7 mm
+        assert z0 - w["z"].min() < HELD_DROP and w["pos_err"].max() < HELD_POS
+    else:  # it slips until re-grasped: ≈ 8 mm down, 0.13 rad off, then recovered
+        assert z0 - w["z"].min() < 0.01 and abs(w["z"][-1] - z0) < HELD_DROP
+        assert w["ori_err"].max() < 0.2 and w["ori_err"][-1] < HELD_ORI
+
+
+def test_fault_summary_counts_episodes():
+    L, H, G = int(Mode.LOST), int(Mode.HOLD), int(Mode.GAIT)
+    mode = np.array([0, H, H, L, L, H, G, L, L, L])
+    hold = FAULT_BITS["fallback_hold"]
+    faults = np.array([0, hold, hold, 0, FAULT_BITS["nonfinite_obs"], hold, 0, FAULT_BITS["torque_clip"], 0,
+                       FAULT_BITS["nonfinite_guard"] | FAULT_BITS["math_fault"]])
+    s = fault_summary({"mode": mode, "faults": faults}, 0.002)
+    assert s == {"lost_episodes": 2, "regrasps": 1, "lost_s_max": pytest.approx(0.006), "fallback_holds": 2,
+                 "fallback_hold_s": pytest.approx(0.006), "nonfinite_obs": 1, "math_faults": 1,
+                 "nonfinite_guards": 1, "torque_clips": 1, "kinematics_faults": 0}
