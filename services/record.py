@@ -30,6 +30,7 @@ the plant and to a controller that also ``--listen``\\ s).
 from __future__ import annotations
 
 import json
+import os
 import struct
 import time
 from collections import Counter
@@ -38,8 +39,11 @@ from pathlib import Path
 from typing import Iterator
 
 import mcap
+import zstandard
 from mcap.exceptions import McapError
-from mcap.reader import NonSeekingReader, make_reader
+from mcap.reader import NonSeekingReader, SeekingReader
+from mcap.records import Metadata
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from stack import codec
@@ -249,35 +253,74 @@ class Recorded:
     data: bytes
 
 
+class RecordingError(ValueError):
+    """The file is not an MCAP file (it does not start with the MCAP magic)."""
+
+
+#: What the mcap reader raises on a cut-off or corrupt file (bad lengths, offsets, opcodes,
+#: strings, compressed data, CRCs; ``OSError``: a seek to a corrupt offset; ``MemoryError``: a
+#: corrupt size field inside a compressed chunk).
+_BROKEN = (McapError, EOFError, OSError, ValueError, OverflowError, KeyError, IndexError, struct.error,
+           zstandard.ZstdError, RuntimeError, MemoryError)
+
+
+def _why(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+
+
+def _reader(path, fh) -> tuple[SeekingReader, int]:
+    """A seeking reader that validates chunk CRCs and never believes a record longer than
+    the file (a corrupt length would otherwise be allocated); RecordingError if ``fh`` is
+    not an MCAP file."""
+    size = os.fstat(fh.fileno()).st_size
+    try:
+        return SeekingReader(fh, validate_crcs=True, record_size_limit=size), size
+    except _BROKEN as exc:
+        raise RecordingError(f"{path}: not an MCAP file ({_why(exc)})") from None
+
+
 def iter_recording(path: str | Path, warn=None) -> Iterator[Recorded]:
     """The messages of an MCAP file in log-time order.
 
-    A file without summary (the recorder was killed) is read front to back up to where it
-    breaks off; ``warn(text)`` is told so.
+    A file without a readable summary (the recorder was killed) is read front to back up to
+    where it breaks off; so is a corrupt file (chunk CRCs are checked: a corrupt chunk is where
+    the file breaks off, its messages are never returned altered); ``warn(text)`` is told so.
+
+    Raises:
+        RecordingError: the file is not an MCAP file (nothing else is raised for its content).
     """
     with open(path, "rb") as fh:
-        reader = make_reader(fh)
+        reader, size = _reader(path, fh)
         try:
             summary = reader.get_summary()
-        except (McapError, EOFError, OSError, ValueError, struct.error) as exc:
-            summary, why = None, str(exc) or type(exc).__name__
+        except _BROKEN as exc:
+            summary, why = None, _why(exc)
         else:
             why = "no summary section"
+        count = 0
         if summary is not None:
-            for _, channel, message in reader.iter_messages(log_time_order=True):
-                yield _recorded(channel, message)
-            return
+            try:
+                for _, channel, message in reader.iter_messages(log_time_order=True):
+                    count += 1
+                    yield _recorded(channel, message)
+                return
+            except _BROKEN as exc:
+                if count > 0:
+                    if warn is not None:
+                        warn(f"{path}: breaks off after {count} messages ({_why(exc)})")
+                    return
+                why = f"unreadable summary ({_why(exc)})"
         if warn is not None:
             warn(f"{path}: {why} (recording not closed properly?); reading it front to back")
         fh.seek(0)
-        count = 0
         try:
-            for _, channel, message in NonSeekingReader(fh).iter_messages(log_time_order=False):
+            for _, channel, message in NonSeekingReader(fh, validate_crcs=True,
+                                                        record_size_limit=size).iter_messages(log_time_order=False):
                 count += 1
                 yield _recorded(channel, message)
-        except (McapError, EOFError, ValueError, struct.error) as exc:
+        except _BROKEN as exc:
             if warn is not None:
-                warn(f"{path}: breaks off after {count} messages ({exc or type(exc).__name__})")
+                warn(f"{path}: breaks off after {count} messages ({_why(exc)})")
 
 
 def _recorded(channel, message) -> Recorded:
@@ -286,9 +329,28 @@ def _recorded(channel, message) -> Recorded:
 
 
 def recording_metadata(path: str | Path) -> dict:
-    """The ``fingergait.recording`` metadata record ({} if absent)."""
+    """The ``fingergait.recording`` metadata record ({} if absent, or unreadable: a killed
+    recorder writes none; without a readable summary the file is scanned front to back).
+
+    Raises:
+        RecordingError: the file is not an MCAP file.
+    """
     with open(path, "rb") as fh:
-        for record in make_reader(fh).iter_metadata():
-            if record.name == METADATA_NAME:
-                return dict(record.metadata)
+        reader, size = _reader(path, fh)
+        try:
+            summary = reader.get_summary()
+            if summary is not None:
+                for record in reader.iter_metadata():
+                    if record.name == METADATA_NAME:
+                        return dict(record.metadata)
+                return {}
+        except _BROKEN:
+            pass  # no footer / corrupt summary: scan the records
+        fh.seek(0)
+        try:
+            for record in StreamReader(fh, emit_chunks=True, record_size_limit=size).records:
+                if isinstance(record, Metadata) and record.name == METADATA_NAME:
+                    return dict(record.metadata)
+        except _BROKEN:
+            pass  # breaks off before any metadata record
     return {}

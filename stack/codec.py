@@ -25,7 +25,8 @@ Payloads (float64 unless noted, layout in the ``*_FIELDS`` tables below):
   records.
 * ``TELEMETRY``: the diagnostics vector (NaN allowed) then :data:`TRANSPORT_FIELDS`
   (finite).
-* ``INFO``: a UTF-8 JSON object (queryable replies: plant info, controller settings).
+* ``INFO``: a UTF-8 JSON object (queryable replies: plant info, controller settings); strict
+  JSON: no NaN/Infinity, no number overflowing float64, no duplicate keys.
 * ``EVENT``: one value, an :class:`Event` code (e.g. end of run).
 
 :func:`decode` checks size, magic, version, kind, rig, shapes and finiteness and raises
@@ -182,6 +183,8 @@ def _pack(kind: Kind, rig: str, epoch: int, tick: int, sim_time: float, payload:
     if not math.isfinite(sim_time):
         raise CodecError("nonfinite", f"sim_time must be finite, got {sim_time}")
     wall = time.time() if wall_time is None else float(wall_time)
+    if not math.isfinite(wall):  # decode_header rejects it: never put an undecodable message on the wire
+        raise CodecError("nonfinite", f"wall_time must be finite, got {wall}")
     head = _HEADER.pack(MAGIC, VERSION, int(kind), rig_raw, int(epoch), int(tick), float(sim_time), wall,
                         len(payload))
     return head + payload
@@ -355,11 +358,36 @@ def _telemetry(head: Header, payload: memoryview) -> TelemetryMessage:
     return TelemetryMessage(head, v[:DIAG_SIZE], dict(zip(TRANSPORT_FIELDS, v[DIAG_SIZE:].tolist())))
 
 
+def _json_constant(name: str):
+    raise CodecError("nonfinite", f"info payload: {name} is not strict JSON (the encoder writes null)")
+
+
+def _json_float(text: str) -> float:
+    x = float(text)
+    if not math.isfinite(x):
+        raise CodecError("nonfinite", f"info payload: number {text[:40]} overflows float64")
+    return x
+
+
+def _json_object(pairs: list) -> dict:
+    out = {}
+    for key, value in pairs:
+        if key in out:  # json.loads would keep the last one silently
+            raise CodecError("value", f"info payload: duplicate key {key[:40]!r}")
+        out[key] = value
+    return out
+
+
 def _info(head: Header, payload: memoryview) -> InfoMessage:
     try:
-        info = json.loads(bytes(payload).decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise CodecError("value", f"info payload is not UTF-8 JSON: {exc}") from None
+        info = json.loads(bytes(payload).decode("utf-8"), parse_constant=_json_constant, parse_float=_json_float,
+                          object_pairs_hook=_json_object)
+    except CodecError:
+        raise
+    # ValueError: not UTF-8, not JSON (JSONDecodeError), an integer beyond Python's digit limit;
+    # RecursionError: nested deeper than the parser's stack
+    except (ValueError, RecursionError) as exc:
+        raise CodecError("value", f"info payload is not UTF-8 JSON: {type(exc).__name__}: {str(exc)[:200]}") from None
     if not isinstance(info, dict):
         raise CodecError("value", f"info payload must be a JSON object, got {type(info).__name__}")
     return InfoMessage(head, info)

@@ -187,6 +187,18 @@ def test_rejects_bad_info_and_event_payloads():
     assert reason(patch_payload_float(codec.encode_event(Event.RUN_END, RIG), 0, float("nan"))) == "value"
 
 
+def test_rejects_info_payloads_that_are_not_strict_json_objects():
+    """Found by tests/stack/test_codec_properties.py: NaN / Infinity literals, numbers
+    overflowing float64 and duplicate keys decoded silently; nesting deeper than the
+    parser's stack and integers beyond Python's 4300-digit limit raised RecursionError /
+    ValueError instead of CodecError."""
+    head = codec.encode_info({}, RIG)[: codec.HEADER_SIZE]
+    cases = {b'{"a": NaN}': "nonfinite", b'{"a": -Infinity}': "nonfinite", b'{"a": 1e999}': "nonfinite",
+             b'{"a": 1, "a": 2}': "value", b"[" * 5000: "value", b'{"a": ' + b"7" * 5000 + b"}": "value"}
+    for payload, why in cases.items():
+        assert reason(patch_header(head, 52, "<I", len(payload)) + payload) == why, payload[:20]
+
+
 def test_codec_error_is_a_value_error_with_known_reason():
     assert issubclass(CodecError, ValueError)
     with pytest.raises(ValueError):
@@ -216,3 +228,12 @@ def test_encode_rejects_nonfinite_and_wrong_shapes():
         codec.encode_telemetry(diag_vector(), {"nope": 1.0}, RIG, 0, 0.0)
     with pytest.raises(CodecError, match="value"):
         codec.encode_event(Event.RUN_END, RIG, tick=-1)
+
+
+def test_encode_rejects_nonfinite_wall_time():
+    """Found by the round-trip property: a non-finite ``wall_time`` was encoded into a
+    message that ``decode`` rejects."""
+    for wall in (float("nan"), float("inf"), float("-inf")):
+        with pytest.raises(CodecError) as exc:
+            codec.encode_event(Event.RUN_END, RIG, wall_time=wall)
+        assert exc.value.reason == "nonfinite" and "wall_time" in str(exc.value)
