@@ -60,10 +60,18 @@ def main() -> int:
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--out", type=Path, default=Path("bench/results/reproduction.md"))
     p.add_argument("--only", nargs="*", help="row names (substring match)")
+    p.add_argument("--solvers", nargs="*", default=["piqp", "proxsuite", "exact"],
+                   help="every row without its own solver also runs with these (robustness table); "
+                        "the main table shows the first (the default, piqp)")
     a = p.parse_args()
     rows = [r for r in ROWS if not a.only or any(o in r[0] for o in a.only)]
+    jobs = [(*r, a.duration) for r in rows]
+    extra_jobs = [(f"{r[0]} [{solver}]", {**r[1], "solver": solver}, r[2], r[3], a.duration)
+                  for r in rows if "solver" not in r[1] for solver in a.solvers[1:]]
     with mp.Pool(a.jobs) as pool:
-        results = pool.map(_one, [(*r, a.duration) for r in rows])
+        all_results = pool.map(_one, jobs + extra_jobs)
+    results = all_results[:len(jobs)]
+    extra = dict(all_results[len(jobs):])
     lines = [
         f"# Reproduction runs ({a.duration:.0f} s each)", "",
         f"Machine: {platform.processor() or platform.machine()}, {mp.cpu_count()} cores, Python "
@@ -71,10 +79,13 @@ def main() -> int:
         "Command: `.venv/bin/python bench/reproduce.py`. Paper (Sec. 6.3): continuous rotation with gaits, "
         "< 90° without; max position error 5 mm, max orientation error 0.02 rad; Q̇ > 0 during gaits.",
         "'Tracked' rotation: up to the first time after settling that the orientation error exceeds 0.1 rad. "
-        "Errors are maxima after settling (grasp + lift time + 0.5 s) over the whole run, including after a drop.", "",
+        "Errors are maxima after settling (grasp + lift time + 0.5 s) over the whole run, including after a drop. "
+        "ΔQ: Q at the end minus Q at the start of each completed gait (includes the holders, which keep turning "
+        "with the object); 'own Q_h term ↑': share of gaits in which the breaking finger's own term of Q_h (eq. 1) "
+        "increased.", "",
         "| run | rotation tracked / final [rad] | dropped | max pos err [mm] | max ori err [mrad] | gaits | Q̇>0 share | "
-        "mean ΔQ per gait | ΔQ>0 share | tick p50/p99 [µs] |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "mean ΔQ per gait | ΔQ>0 share | own Q_h term ↑ share | tick p50/p99 [µs] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, s in results:
         lines.append(
@@ -83,11 +94,26 @@ def main() -> int:
             f"{_fmt(s['max_position_error_m'], 1e3)} | {_fmt(s['max_orientation_error_rad'], 1e3)} | "
             f"{s['gait_count']} | {_fmt(s['qdot_positive_fraction'], nd=3)} | "
             f"{_fmt(s['quality_gain_mean'], 1e4, 2)}e-4 | {_fmt(s['quality_gain_positive_fraction'], nd=2)} | "
-            f"{s['tick_us']['p50']:.0f} / {s['tick_us']['p99']:.0f} |")
+            f"{_fmt(s['own_manipulability_gain_positive_fraction'], nd=2)} | {s['tick_us']['p50']:.0f} / {s['tick_us']['p99']:.0f} |")
     lines.append("")
+    if extra:
+        lines += [f"Robustness over solvers (the same row with {', '.join(a.solvers)}; the closed loop is chaotic, "
+                  "so solver differences of 1e-9–1e-5 N grow into different runs): held = not dropped; "
+                  "'lost' = first time fewer than 3 fingers touched.", "",
+                  "| run | " + " | ".join(a.solvers) + " |", "|---|" + "---|" * len(a.solvers)]
+        varied = [(name, s) for name, s in results if f"{name} [{a.solvers[1]}]" in extra]
+        for name, s in varied:
+            cells = [s] + [extra[f"{name} [{solver}]"] for solver in a.solvers[1:]]
+            lines.append(f"| {name} | " + " | ".join(
+                ("**dropped** at " + _fmt(c['first_lost_s']) + " s" if c["dropped"] else
+                 "held" + (f" (lost at {_fmt(c['first_lost_s'])} s, re-grasped)" if c["first_lost_s"] else ""))
+                + f", {_fmt(c['max_position_error_m'], 1e3)} mm" for c in cells) + " |")
+        runs = list(extra.values()) + [s for _, s in varied]
+        lines += ["", f"Held in {sum(not c['dropped'] for c in runs)} of {len(runs)} runs "
+                      "(the no-gait baseline and the combined ellipsoid row are expected to drop).", ""]
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text("\n".join(lines) + "\n")
-    a.out.with_suffix(".json").write_text(json.dumps(dict(results), indent=1, default=float) + "\n")
+    a.out.with_suffix(".json").write_text(json.dumps(dict(all_results), indent=1, default=float) + "\n")
     print("\n".join(lines))
     return 0
 

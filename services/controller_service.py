@@ -159,7 +159,9 @@ class ControllerService:
                 "answered": self.answered, "rejected": self.rejected.total, "stale": self.stale,
                 "duplicates": self.duplicates, "resyncs": self.resyncs, "resync_gap": self.opt.resync_gap,
                 "running": self.controller is not None, "plant_present": self.plant.alive.is_set(),
-                "counters": self.counters(), "solvers": ["proxsuite", "piqp", "exact"]}
+                "counters": self.counters(), "solvers": ["proxsuite", "piqp", "exact"],
+                "rejected_by_reason": dict(self.rejected.by_reason),
+                "inbox_overflow": {"observation": self.observations.overflow, "event": self.events.overflow}}
 
     def counters(self) -> dict:
         """The telemetry counters (see the module docstring): the controller's numeric
@@ -294,16 +296,20 @@ class ControllerService:
         return 1
 
     def _newest_valid(self, items: list) -> codec.ObservationMessage | None:
-        """The newest valid observation of ``items``; older valid ones count as stale,
-        invalid ones as rejected."""
+        """The newest valid observation of ``items`` by (epoch, tick), not by arrival (an
+        old observation re-sent behind a current one must not shadow it); the other valid
+        ones count as stale, invalid ones as rejected. (``duplicates`` counts the repeated
+        ticks answered with the cached command, see :meth:`handle`.)"""
         valid = []
         for item in items:
             try:
                 valid.append(codec.decode(item.payload, self.rig, Kind.OBSERVATION))
             except CodecError as exc:
                 self.rejected.add("observation", exc)
-        self.stale += max(0, len(valid) - 1)
-        return valid[-1] if valid else None
+        if not valid:
+            return None
+        self.stale += len(valid) - 1
+        return max(valid, key=lambda m: (m.header.epoch, m.header.tick))  # the first of equal keys
 
     def handle(self, msg: codec.ObservationMessage) -> None:
         """Answer one (decoded, valid) observation."""

@@ -218,7 +218,9 @@ class PlantService:
                 "physics_dt": self.spec.physics_dt, "object": dataclasses.asdict(self.spec.object),
                 "fingerprint": self.fingerprint, "controller_present": self.controller.alive.is_set(),
                 "late_after_s": self.late_after, "command_state": self._prev_state,
-                "safe_hold": self._hold_info(), "transport": self.figures.counters()}
+                "safe_hold": self._hold_info(), "transport": self.figures.counters(),
+                "rejected_by_reason": dict(self.figures.rejected.by_reason),
+                "inbox_overflow": {"command": self.commands.overflow}}
 
     def _hold_info(self) -> dict | None:
         """The safe hold in progress (``None``: none)."""
@@ -540,7 +542,8 @@ class PlantService:
             self._unlogged_holds = 0
         series = self.rec.series()
         summary = summarize(self._summary_spec(), series)
-        summary["transport"] = {**self.figures.summary(), "rig": self.rig, "epoch": self.epoch,
+        summary["transport"] = {**self.figures.summary(), "command_inbox_overflow": self.commands.overflow,
+                                "rig": self.rig, "epoch": self.epoch,
                                 "late_after_us": self.late_after * 1e6, "max_held_ticks": self.opt.max_held_ticks,
                                 "safe_hold_settings": {"stiffness": self.opt.hold_stiffness,
                                                        "damping": self.opt.hold_damping,

@@ -297,6 +297,10 @@ class DualStageController:
         self.kv = np.diag(self.config.gait.kv)
         self.kf = np.diag(self.config.gait.kf)
         self._achievable = ExactLP()
+        #: Whether the joint limits are finite with q_max > q_min (what quality's checks
+        #: test every tick): a precondition of the trusted (check=False) math calls.
+        self._limits_ok = bool(np.isfinite(self.q_min).all() and np.isfinite(self.q_max).all()
+                               and (self.q_max > self.q_min).all())
         #: Smallest joint effort limit [N·m]: the output guard's fast test.
         self._effort_bound = float(np.min(self.model.effort_max))
         if not self._effort_bound > 0:
@@ -344,6 +348,8 @@ class DualStageController:
         self._gait_q_start = float("nan")
         self.joining = False
         self.resumed = False
+        #: This tick's math validates its arguments (see _step); True outside ticks.
+        self._check = True
 
     def join(self) -> None:
         """Resume a task that is already running instead of starting one (a restarted
@@ -388,7 +394,8 @@ class DualStageController:
         g = self.config.gait
         try:
             return planner.velocity_force_torque(
-                qdot_des, qdot, c.jacobians[k], c.normals[k], g.f_des, c.force[k], self.kv, self.kf
+                qdot_des, qdot, c.jacobians[k], c.normals[k], g.f_des, c.force[k], self.kv, self.kf,
+                check=self._check,
             )
         except ValueError as exc:
             self.last_fault = f"eq. 9, finger {k}: {exc}"
@@ -396,7 +403,8 @@ class DualStageController:
 
     def _quality(self, q: np.ndarray, c: _Contacts, free: int) -> quality.GraspQuality:
         w = self.config.quality
-        return quality.grasp_quality(q, self.q_min, self.q_max, c.points, free, w1=w.w1, w2=w.w2)
+        return quality.grasp_quality(q, self.q_min, self.q_max, c.points, free, w1=w.w1, w2=w.w2,
+                                     check=self._check)
 
     # ------------------------------------------------------------------ step
     def step(self, obs: Observation) -> tuple[TorqueCommand, Diagnostics]:
@@ -460,6 +468,10 @@ class DualStageController:
             self.counters["kinematics_faults"] += 1
             diag.faults |= FAULT_BITS["kinematics_fault"]
             self.last_fault = f"non-finite contact Jacobian of finger(s) {np.flatnonzero(broken).tolist()}"
+        # Trusted math (check=False) when the contact estimate and f_prev are finite, every
+        # Jacobian is, and the limits are valid; else the validating calls as before.
+        self._check = not (self._limits_ok and broken is None and np.isfinite(c.points).all()
+                           and np.isfinite(self.f_prev).all())
         t_kin = time.perf_counter()
         diag.in_contact = c.in_contact.copy()
         tau = kin.gravity.copy()
@@ -497,7 +509,7 @@ class DualStageController:
         t_q0 = time.perf_counter()
         if self.mode == Mode.HOLD:
             cand = quality.select_breaking_finger(q, self.q_min, self.q_max, c.points,
-                                                  cfg.quality.w1, cfg.quality.w2)
+                                                  cfg.quality.w1, cfg.quality.w2, check=self._check)
             gq = self._quality(q, c, cand)
             if self.q_ref is None and n_contact == 4:
                 self.q_ref = gq.Q
@@ -532,8 +544,9 @@ class DualStageController:
             try:
                 coef = quality.quality_rate_coefficients(
                     p_static, c.points[b], c.jacobians[b], q[b], self.q_min[b], self.q_max[b],
-                    self.q_thres[b], cfg.quality.w1, cfg.quality.w2)
-                glp = planner.build_gait_lp(coef, a, self.qdot_des_prev, g.qdot_min, g.qdot_max, g.sigma)
+                    self.q_thres[b], cfg.quality.w1, cfg.quality.w2, check=self._check)
+                glp = planner.build_gait_lp(coef, a, self.qdot_des_prev, g.qdot_min, g.qdot_max, g.sigma,
+                                            check=self._check)
             except ValueError as exc:  # non-finite data (e.g. a NaN Jacobian): LP not solvable
                 glp = None
                 diag.lp_status = "invalid"
@@ -583,18 +596,18 @@ class DualStageController:
         diag.desired = des
         self._desired_last = des
         R = quat_to_matrix(*obs.object_quat)
-        e = np.concatenate([obs.object_pos - des.position, forces.rotation_error(R, des.rotation)])
+        e = np.concatenate([obs.object_pos - des.position, forces.rotation_error(R, des.rotation, check=False)])
         e_dot = np.concatenate([obs.object_linvel - des.velocity, obs.object_angvel - des.angular_velocity])
         diag.pose_error = e
         W_des = self.impedance.desired_wrench(e, e_dot, cfg.control_dt, cfg.impedance.mass_estimate,
-                                              des.acceleration)
+                                              des.acceleration, check=False)
         active = c.in_contact.copy()
         if self.mode == Mode.GAIT:
             active[self.breaking] = False
         f = cfg.force
         try:
             fqp = forces.build_force_qp(c.points, c.normals, obs.object_pos, active, W_des, self.f_prev,
-                                        f.mu, (f.alpha1, f.alpha2, f.alpha3), f.f_min)
+                                        f.mu, (f.alpha1, f.alpha2, f.alpha3), f.f_min, check=self._check)
         except ValueError as exc:  # non-finite data: QP not solvable
             fqp = None
             diag.qp_status = "invalid"

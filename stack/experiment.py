@@ -267,6 +267,30 @@ def fault_summary(s: dict, control_dt: float) -> dict:
     }
 
 
+def _own_manipulability_gains(spec: ExperimentSpec, s: dict, gaits: list) -> np.ndarray:
+    """Per completed gait: the change of the breaking finger's own term of Q_h (eq. 1),
+    ``−½ Σ_i ((q_b^i − q̄_b^i)/(q_max^i − q_min^i))²``, from its start to its end.
+
+    Eq. (5)-(8) treat Q as a function of the breaking finger's state {q_b, p_b}; the Q
+    recorded at the end of a gait also contains the change of the three holders, which
+    keep turning with the object meanwhile. This isolates the breaking finger's part of
+    Q_h (its part of Q_o cannot be separated from the recorded series)."""
+    if not gaits:
+        return np.zeros(0)
+    model = HandModel(plant_config(spec).urdf, armature=spec.armature)
+    lo, hi = model.q_min.reshape(4, 3), model.q_max.reshape(4, 3)
+    q = s["q"].reshape(-1, 4, 3)
+    out = []
+    for b, e, code in gaits:
+        finger = int(s["breaking"][min(b + 1, e)])
+        if code != GAIT_EVENTS["end"] or finger < 0:
+            continue
+        r = (q[[b, e], finger] - 0.5 * (lo[finger] + hi[finger])) / (hi[finger] - lo[finger])
+        term = -0.5 * (r * r).sum(axis=1)
+        out.append(term[1] - term[0])
+    return np.array(out)
+
+
 def summarize(spec: ExperimentSpec, s: dict) -> dict:
     """The run summary (issue #4 fields and the issue #8 fault figures of
     :func:`fault_summary`, SI units) from the recorded series."""
@@ -305,6 +329,7 @@ def summarize(spec: ExperimentSpec, s: dict) -> dict:
     gaits = _gaits(s)
     gains = [s["Q"][e] - s["Q"][b] for b, e, code in gaits
              if code == GAIT_EVENTS["end"] and np.isfinite(s["Q"][e]) and np.isfinite(s["Q"][b])]
+    own = _own_manipulability_gains(spec, s, gaits)
     mode_names = {int(m): m.name.lower() for m in Mode}
     pct = lambda a, q: float(np.percentile(a, q)) if a.size else float("nan")  # noqa: E731
     return {
@@ -330,6 +355,7 @@ def summarize(spec: ExperimentSpec, s: dict) -> dict:
         "qdot_positive_fraction": float((qd > 0).mean()) if qd.size else float("nan"),
         "quality_gain_mean": float(np.mean(gains)) if gains else float("nan"),
         "quality_gain_positive_fraction": float(np.mean(np.array(gains) > 0)) if gains else float("nan"),
+        "own_manipulability_gain_positive_fraction": float(np.mean(own > 0)) if own.size else float("nan"),
         "lp_failures": int((~s["lp_ok"]).sum()),
         "qp_failures": int((~s["qp_ok"]).sum()),
         "lp_repaired": int(s["lp_repaired"].sum()),

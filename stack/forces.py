@@ -17,6 +17,16 @@ Conventions (world frame, SI, ``N_CONTACTS = 4`` fingertip contacts):
 
 Every public function validates its inputs and raises :class:`ValueError` naming the
 offending argument (wrong shape, non-finite entries, out-of-range scalars).
+
+Trusted calls. The per-tick functions (:func:`build_force_qp`, :func:`rotation_error`,
+:meth:`ImpedanceController.wrench` / :meth:`~ImpedanceController.desired_wrench`) take a
+keyword ``check``: ``check=False`` skips the argument validation for a caller that
+knows its data is well formed (the controller, on a tick with a finite observation and
+contact estimate; each docstring lists what it must guarantee). The result is the same
+bit for bit: the public call is validation + the same implementation. Checks that are
+part of the maths stay (a zero normal cannot be normalised). With invalid data a trusted
+call gives garbage or NaN rather than an error: callers that cannot guarantee their
+data call with the default ``check=True``.
 """
 
 from __future__ import annotations
@@ -95,51 +105,59 @@ def _mask(name: str, value, k: int) -> np.ndarray:
     return arr.astype(bool)
 
 
-def _unit_normals(name: str, n: np.ndarray) -> np.ndarray:
-    """Normalise rows of a (k, 3) array (defensive: inputs are meant to be unit already)."""
-    norm = np.sqrt(np.add.reduce(n * n, axis=1, keepdims=True))  # == np.linalg.norm(axis=1)
-    if (norm < _MIN_NORMAL_NORM).any():
-        raise ValueError(f"{name} has (near-)zero rows; normals must be unit vectors")
-    return n / norm
+def _unit_rows(name: str, rows: list) -> list[tuple[float, float, float]]:
+    """Normalise 3-vectors given as Python sequences (defensive: inputs are meant to be
+    unit already); ValueError naming ``name`` on a (near-)zero row.
+
+    Scalar arithmetic, the same operations in the same order as the former
+    ``n / np.sqrt(np.add.reduce(n * n, axis=1, keepdims=True))`` (``== np.linalg.norm``):
+    numpy sums the three squares left to right, and square roots and divisions are
+    correctly rounded in both."""
+    out = []
+    for x, y, z in rows:
+        norm = math.sqrt(x * x + y * y + z * z)
+        if norm < _MIN_NORMAL_NORM:
+            raise ValueError(f"{name} has (near-)zero rows; normals must be unit vectors")
+        out.append((x / norm, y / norm, z / norm))
+    return out
 
 
 # ----------------------------------------------------------------------------------------
 # friction pyramids (eq. 12d-e)
 # ----------------------------------------------------------------------------------------
-#: Seed axes ``(x if |n_z| > 0.9 else z)`` as columns [z, x], rows cycled (s0, s1, s2, s0, s1)
-#: so that rows 1:4 and 2:5 are the two cyclic shifts used by the cross product.
-_SEED_CYCLED = np.array([[0.0, 1.0], [0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])
-#: Row order (0, 1, 2, 0, 1) of a cyclically extended (3, k) array.
-_CYCLE = np.array([0, 1, 2, 0, 1])
+def _frame(x: float, y: float, z: float) -> tuple[float, float, float, float, float, float]:
+    """Tangents ``t1 = normalize(seed × n)``, ``t2 = n × t1`` of a unit normal ``n = (x, y,
+    z)`` as six floats ``(t1x, t1y, t1z, t2x, t2y, t2z)`` (:func:`tangent_basis`).
+
+    Scalar arithmetic on Python floats (far cheaper than numpy calls on 3-vectors). The
+    seed's zero and unit components are multiplied, not dropped, so that signed zeros
+    come out as in the vectorised numpy formulation this replaces (bit for bit; the
+    norm sums the three squares left to right, like numpy's reduction)."""
+    if abs(z) > _AXIS_SWITCH:
+        s0, s1, s2 = 1.0, 0.0, 0.0  # world x
+    else:
+        s0, s1, s2 = 0.0, 0.0, 1.0  # world z
+    a = s1 * z - s2 * y
+    b = s2 * x - s0 * z
+    c = s0 * y - s1 * x
+    m = math.sqrt(a * a + b * b + c * c)  # ≥ sqrt(1 − 0.9²)
+    a /= m
+    b /= m
+    c /= m
+    return a, b, c, y * c - z * b, z * a - x * c, x * b - y * a
 
 
-def _tangents_t(n: np.ndarray) -> np.ndarray:
-    """:func:`_tangents` in transposed layout: ``T`` (2, 3, k) with ``T[0] = t1ᵀ``,
-    ``T[1] = t2ᵀ``.
-
-    Whole-array arithmetic on cyclically extended (5, k) copies (rows 1:4 and 2:5 are
-    the two cyclic shifts), so each cross product is three numpy calls; every entry is
-    computed with the same floating-point operations, in the same order, as the
-    row-wise ``seed × n``, its normalisation and ``n × t1``.
-    """
-    k = n.shape[0]
-    nT = n.T
-    N = nT[_CYCLE]  # (5, k): n0 n1 n2 n0 n1
-    S = _SEED_CYCLED.take((np.abs(nT[2]) > _AXIS_SWITCH).view(np.uint8), axis=1)
-    t1 = np.empty((5, k))  # t1 with rows cycled like N
-    np.subtract(S[1:4] * N[2:5], S[2:5] * N[1:4], out=t1[:3])
-    t1[:3] /= np.sqrt(np.einsum("ji,ji->i", t1[:3], t1[:3]))  # norm ≥ sqrt(1 − 0.9²)
-    t1[3:] = t1[:2]
-    T = np.empty((2, 3, k))
-    T[0] = t1[:3]
-    np.subtract(N[1:4] * t1[2:5], N[2:5] * t1[1:4], out=T[1])
-    return T
-
-
-def _tangents(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Vectorised :func:`tangent_basis` on unit rows ``n`` (k, 3)."""
-    T = _tangents_t(n)
-    return T[0].T, T[1].T
+def _edges(x: float, y: float, z: float, mu: float, scale: float) -> tuple[float, ...]:
+    """The 4 unit pyramid edges of the unit normal ``(x, y, z)`` (:func:`friction_pyramid`),
+    12 floats in edge-major order ``(e_0x, e_0y, e_0z, e_1x, …)``, edges
+    ``(−n + μt1, −n − μt1, −n + μt2, −n − μt2) / scale`` with ``scale = sqrt(1 + μ²)``."""
+    a, b, c, d, e, f = _frame(x, y, z)
+    a, b, c, d, e, f = mu * a, mu * b, mu * c, mu * d, mu * e, mu * f
+    x, y, z = -x, -y, -z
+    return ((x + a) / scale, (y + b) / scale, (z + c) / scale,
+            (x - a) / scale, (y - b) / scale, (z - c) / scale,
+            (x + d) / scale, (y + e) / scale, (z + f) / scale,
+            (x - d) / scale, (y - e) / scale, (z - f) / scale)
 
 
 def tangent_basis(n) -> tuple[np.ndarray, np.ndarray]:
@@ -165,28 +183,10 @@ def tangent_basis(n) -> tuple[np.ndarray, np.ndarray]:
     """
     arr = np.asarray(n, dtype=float)
     single = arr.shape == (3,)
-    nn = _points("n", arr.reshape(1, 3) if single else arr)
-    nn = _unit_normals("n", nn)
-    t1, t2 = _tangents(nn)
+    nn = _unit_rows("n", _points("n", arr.reshape(1, 3) if single else arr).tolist())
+    T = np.array([_frame(x, y, z) for x, y, z in nn]).reshape(len(nn), 2, 3)
+    t1, t2 = T[:, 0], T[:, 1]
     return (t1[0], t2[0]) if single else (t1, t2)
-
-
-def _pyramids_t(n: np.ndarray, mu: float) -> np.ndarray:
-    """:func:`_pyramids` in transposed layout (4 edges, 3, k): ``P[j, :, k]`` is edge j
-    of contact k."""
-    U = mu * _tangents_t(n)  # (2, 3, k)
-    m = -n.T
-    # edges (t1, −t1, t2, −t2): −n + μ(−t) ≡ −n − μt exactly
-    P = np.empty((2, 2) + m.shape)
-    np.add(m, U, out=P[:, 0])
-    np.subtract(m, U, out=P[:, 1])
-    P /= math.sqrt(1.0 + mu * mu)
-    return P.reshape(N_EDGES, 3, n.shape[0])
-
-
-def _pyramids(n: np.ndarray, mu: float) -> np.ndarray:
-    """Edges of the pyramids of unit rows ``n`` (k, 3) → (k, 3, 4), unit columns."""
-    return _pyramids_t(n, mu).transpose(2, 1, 0)
 
 
 def friction_pyramid(n, mu: float, n_edges: int = N_EDGES) -> np.ndarray:
@@ -212,8 +212,8 @@ def friction_pyramid(n, mu: float, n_edges: int = N_EDGES) -> np.ndarray:
     if n_edges != N_EDGES:
         raise ValueError(f"n_edges must be {N_EDGES}, got {n_edges!r}")
     mu = _scalar("mu", mu, positive=True)
-    nn = _unit_normals("n", _array("n", n, (3,)).reshape(1, 3))
-    return _pyramids(nn, mu)[0]
+    ((x, y, z),) = _unit_rows("n", [_array("n", n, (3,)).tolist()])
+    return np.array(_edges(x, y, z, mu, math.sqrt(1.0 + mu * mu))).reshape(N_EDGES, 3).T
 
 
 def pyramid_matrix(normals, mu: float) -> np.ndarray:
@@ -227,74 +227,81 @@ def pyramid_matrix(normals, mu: float) -> np.ndarray:
         ``B`` of shape (3k, 4k) [1]: ``f = B λ`` with ``λ ≥ 0`` [N] lies in the pyramids.
     """
     mu = _scalar("mu", mu, positive=True)
-    nn = _unit_normals("normals", _points("normals", normals))
-    return _block_diag_t(_pyramids_t(nn, mu))
-
-
-_BLOCK_DIAG_INDEX: dict[int, np.ndarray] = {}
-
-
-def _block_diag_index(k: int) -> np.ndarray:
-    """Flat indices, shape (4, 3, k), of the entries of the diagonal blocks of a (3k, 4k)
-    matrix in the layout of :func:`_pyramids_t` (cached per k)."""
-    idx = _BLOCK_DIAG_INDEX.get(k)
-    if idx is None:
-        c, r, kk = np.meshgrid(np.arange(N_EDGES), np.arange(3), np.arange(k), indexing="ij")
-        idx = (3 * kk + r) * (N_EDGES * k) + N_EDGES * kk + c
-        idx.setflags(write=False)
-        _BLOCK_DIAG_INDEX[k] = idx
-    return idx
-
-
-def _block_diag_t(P: np.ndarray) -> np.ndarray:
-    """(4, 3, k) blocks (layout of :func:`_pyramids_t`) → (3k, 4k) block-diagonal matrix
-    (one flat scatter, no Python loop)."""
-    k = P.shape[2]
+    nn = _unit_rows("normals", _points("normals", normals).tolist())
+    scale = math.sqrt(1.0 + mu * mu)
+    vals = []
+    for x, y, z in nn:
+        vals += _edges(x, y, z, mu, scale)
+    k = len(nn)
     B = np.zeros(3 * k * N_EDGES * k)
-    B[_block_diag_index(k)] = P
+    B[_block_index(k)] = vals
     return B.reshape(3 * k, N_EDGES * k)
 
 
-def _block_diag(E: np.ndarray) -> np.ndarray:
-    """(k, 3, 4) blocks → (3k, 4k) block-diagonal matrix (no Python loop)."""
-    return _block_diag_t(E.transpose(2, 1, 0))
+_BLOCK_INDEX: dict[int, np.ndarray] = {}
+
+
+def _block_index(k: int) -> np.ndarray:
+    """Flat indices (12k,) into a (3k, 4k) matrix of the entries of its diagonal (3, 4)
+    blocks, in the order of :func:`_edges` per contact: contact, edge (column), component
+    (row) (cached per k)."""
+    idx = _BLOCK_INDEX.get(k)
+    if idx is None:
+        kk, c, r = np.meshgrid(np.arange(k), np.arange(N_EDGES), np.arange(3), indexing="ij")
+        idx = ((3 * kk + r) * (N_EDGES * k) + N_EDGES * kk + c).ravel()
+        idx.setflags(write=False)
+        _BLOCK_INDEX[k] = idx
+    return idx
 
 
 # ----------------------------------------------------------------------------------------
 # grasp map
 # ----------------------------------------------------------------------------------------
-#: Skew entries (row, col) and the component of r they take, with sign: S v = r × v.
+#: Skew entries (row, col) of ``S = skew(r)`` (``S v = r × v``) in the order of
+#: :func:`_skew_entries`.
 _SKEW_RC = ((0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1))
-_SKEW_COMP = (2, 1, 2, 0, 1, 0)
-_SKEW_SIGN = (-1.0, 1.0, 1.0, -1.0, -1.0, 1.0)
-_GRASP_CACHE: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
+_GRASP_CACHE: dict[tuple[bool, ...], tuple[np.ndarray, np.ndarray]] = {}
 
 
-def _grasp_template(k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """``(G0, idx, comp, sign)`` for k contacts (cached): G with the identity blocks filled
-    (zero moment rows); the flat indices (k·6,) of the skew entries of ``skew(r_j)`` in
-    (j, ``_SKEW_RC``) order; the flat index into ``r`` (k, 3) each takes, and its sign."""
-    hit = _GRASP_CACHE.get(k)
+def _grasp_template(mask: tuple[bool, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """``(G0, idx)`` for the activity pattern ``mask`` of k contacts (cached, read-only):
+    G with the identity blocks of the active contacts filled (everything else zero), and
+    the flat indices of the skew entries of ``skew(r_j)`` of the active contacts j, in
+    (j, ``_SKEW_RC``) order."""
+    hit = _GRASP_CACHE.get(mask)
     if hit is None:
+        k = len(mask)
         G0 = np.zeros((6, 3 * k))
-        G0[:3].reshape(3, k, 3)[:] = np.eye(3)[:, None, :]
-        idx = np.array([(3 + r) * 3 * k + 3 * j + c for j in range(k) for r, c in _SKEW_RC])
-        comp = np.array([3 * j + i for j in range(k) for i in _SKEW_COMP])
-        sign = np.tile(_SKEW_SIGN, k)
-        for arr in (G0, idx, comp, sign):
+        idx = []
+        for j, on in enumerate(mask):
+            if on:
+                G0[:3, 3 * j : 3 * j + 3] = np.eye(3)
+                idx += [(3 + r) * 3 * k + 3 * j + c for r, c in _SKEW_RC]
+        idx = np.array(idx, dtype=np.intp)
+        for arr in (G0, idx):
             arr.setflags(write=False)
-        hit = _GRASP_CACHE[k] = (G0, idx, comp, sign)
+        hit = _GRASP_CACHE[mask] = (G0, idx)
     return hit
 
 
-def _grasp_map(p: np.ndarray, p_o: np.ndarray, active: np.ndarray,
-               all_active: bool | None = None) -> np.ndarray:
-    k = p.shape[0]
-    G0, idx, comp, sign = _grasp_template(k)
+def _skew_entries(p_rows: list, p_o: list, mask: tuple[bool, ...]) -> list[float]:
+    """Entries of ``skew(p_j − p_o)`` of the active contacts j in (j, ``_SKEW_RC``) order:
+    ``(−r_z, r_y, r_z, −r_x, −r_y, r_x)`` with ``r = p_j − p_o`` (Python floats)."""
+    ox, oy, oz = p_o
+    vals = []
+    for (x, y, z), on in zip(p_rows, mask):
+        if on:
+            rx, ry, rz = x - ox, y - oy, z - oz
+            vals += (-rz, ry, rz, -rx, -ry, rx)
+    return vals
+
+
+def _grasp_map(p_rows: list, p_o: list, mask: tuple[bool, ...]) -> np.ndarray:
+    """:func:`grasp_map` of contact points ``p_rows`` (k 3-sequences), ``p_o`` (3 floats)
+    and the activity ``mask`` (k bools)."""
+    G0, idx = _grasp_template(mask)
     G = G0.copy()
-    G.put(idx, (p - p_o).take(comp) * sign)  # moment rows: skew(p_j − p_o)
-    if not (active.all() if all_active is None else all_active):
-        G[:, ~np.repeat(active, 3)] = 0.0
+    G.put(idx, _skew_entries(p_rows, p_o, mask))  # moment rows: skew(p_j − p_o)
     return G
 
 
@@ -317,13 +324,13 @@ def grasp_map(p, p_o, active) -> np.ndarray:
     p = _points("p", p)
     p_o = _array("p_o", p_o, (3,))
     active = _mask("active", active, p.shape[0])
-    return _grasp_map(p, p_o, active)
+    return _grasp_map(p.tolist(), p_o.tolist(), tuple(active.tolist()))
 
 
 # ----------------------------------------------------------------------------------------
 # orientation error
 # ----------------------------------------------------------------------------------------
-def rotation_error(R, R_des) -> np.ndarray:
+def rotation_error(R, R_des, *, check: bool = True) -> np.ndarray:
     """Orientation error: rotation vector [rad] of ``R R_desᵀ`` (world frame), i.e. the
     ``δ`` with ``R = exp(skew(δ)) R_des``; ``|δ| ∈ [0, π]``.
 
@@ -343,12 +350,15 @@ def rotation_error(R, R_des) -> np.ndarray:
     Args:
         R: Actual orientation ``R_o``, shape (3, 3).
         R_des: Desired orientation, shape (3, 3).
+        check: ``False``: trusted call (see the module doc): both finite float arrays
+            (3, 3).
 
     Returns:
         Rotation vector (3,) [rad].
     """
-    R = _array("R", R, (3, 3))
-    R_des = _array("R_des", R_des, (3, 3))
+    if check:
+        R = _array("R", R, (3, 3))
+        R_des = _array("R_des", R_des, (3, 3))
     E = R @ R_des.T
     (e00, e01, e02), (e10, e11, e12), (e20, e21, e22) = E.tolist()
     v = 0.5 * np.array((e21 - e12, e02 - e20, e10 - e01))
@@ -458,17 +468,20 @@ class ImpedanceController:
         """Zero the integral (e.g. at a new grasp)."""
         self._integral[:] = 0.0
 
-    def wrench(self, e, e_dot, dt: float) -> np.ndarray:
+    def wrench(self, e, e_dot, dt: float, *, check: bool = True) -> np.ndarray:
         """Advance the integral by ``e·dt`` and return ``F_imp`` (6,) [N | N·m] (eq. 11).
 
         Args:
             e: Pose error ``x_o − x_des`` (6,) [m | rad].
             e_dot: Twist error (6,) [m/s | rad/s].
             dt: Time step ≥ 0 [s] (0 leaves the integral unchanged).
+            check: ``False``: trusted call (see the module doc): ``e``, ``e_dot`` finite
+                float arrays (6,), ``dt`` a finite float ≥ 0.
         """
-        e = _array("e", e, (6,))
-        e_dot = _array("e_dot", e_dot, (6,))
-        dt = _scalar("dt", dt)
+        if check:
+            e = _array("e", e, (6,))
+            e_dot = _array("e_dot", e_dot, (6,))
+            dt = _scalar("dt", dt)
         self._integral += e * dt
         lim = self.integral_limit
         np.minimum(np.maximum(self._integral, -lim, out=self._integral), lim,
@@ -477,7 +490,8 @@ class ImpedanceController:
         return g.B * e_dot + g.K * e + g.I * self._integral
 
     def desired_wrench(
-        self, e, e_dot, dt: float, mass_estimate: float, accel_des, gravity=GRAVITY
+        self, e, e_dot, dt: float, mass_estimate: float, accel_des, gravity=GRAVITY, *,
+        check: bool = True,
     ) -> np.ndarray:
         """Wrench the fingers must apply on the object, ``W_des`` (6,) [N | N·m] (eq. 12b).
 
@@ -506,12 +520,20 @@ class ImpedanceController:
             mass_estimate: Object mass estimate ``m̂`` ≥ 0 [kg].
             accel_des: Desired linear acceleration of the object (3,) [m/s²].
             gravity: Gravity vector (3,) [m/s²].
+            check: ``False``: trusted call (see the module doc): as in :meth:`wrench`,
+                ``mass_estimate`` a finite float ≥ 0, ``accel_des`` a finite float array
+                (3,), ``gravity`` a sequence of 3 finite floats.
         """
-        m = _scalar("mass_estimate", mass_estimate)
-        a = _array("accel_des", accel_des, (3,))
-        grav = _array("gravity", gravity, (3,))
-        W = -self.wrench(e, e_dot, dt)
-        W[:3] += m * (a - grav)
+        if check:
+            m = _scalar("mass_estimate", mass_estimate)
+            a = _array("accel_des", accel_des, (3,)).tolist()
+            grav = _array("gravity", gravity, (3,)).tolist()
+        else:
+            m, a, grav = mass_estimate, accel_des.tolist(), gravity
+        W = -self.wrench(e, e_dot, dt, check=check)
+        # W[:3] += m (a − g), on Python floats (the same operations as numpy's)
+        (a0, a1, a2), (g0, g1, g2) = a, grav
+        W[:3] += (m * (a0 - g0), m * (a1 - g1), m * (a2 - g2))
         return W
 
 
@@ -574,6 +596,8 @@ def build_force_qp(
     mu: float,
     alpha=PAPER_ALPHA,
     f_min: float = 0.0,
+    *,
+    check: bool = True,
 ) -> ForceQP:
     """Build the contact-force QP of paper eq. (12) as a :class:`BoxQP` in λ.
 
@@ -606,48 +630,91 @@ def build_force_qp(
         alpha: Weights (α1, α2, α3) ≥ 0, not all zero (the α3 term mixes N² and (N·m)²,
             as in the paper). Paper Sec. 6.2: (0.01, 0.01, 1000).
         f_min: Minimum normal force of active contacts ≥ 0 [N].
+        check: ``False``: trusted call, the arguments are not validated (see the module
+            doc); the caller guarantees ``p``, ``n`` float arrays (4, 3), ``p_o`` (3,),
+            ``active`` a bool array (4,), ``W_des`` (6,), ``f_prev`` (12,), all finite,
+            and ``mu``, ``alpha``, ``f_min`` in range. A (near-)zero normal still raises.
 
     Returns:
         The :class:`ForceQP`.
     """
-    p = _points("p", p, N_CONTACTS)
-    nn = _unit_normals("n", _points("n", n, N_CONTACTS))
-    p_o = _array("p_o", p_o, (3,))
-    active = _mask("active", active, N_CONTACTS)
-    W_des = _array("W_des", W_des, (6,))
-    fp = np.asarray(f_prev, dtype=float)
-    if fp.shape == (N_CONTACTS, 3):
-        fp = fp.reshape(3 * N_CONTACTS)
-    f_prev = _array("f_prev", fp, (3 * N_CONTACTS,))
-    mu = _scalar("mu", mu, positive=True)
-    f_min = _scalar("f_min", f_min)
-    s1, s2, s3 = _alpha_sqrt(alpha)
+    if check:
+        p = _points("p", p, N_CONTACTS)
+        n = _points("n", n, N_CONTACTS)
+        _unit_rows("n", n.tolist())  # the zero-row check, in the order of the checks
+        p_o = _array("p_o", p_o, (3,))
+        active = _mask("active", active, N_CONTACTS)
+        W_des = _array("W_des", W_des, (6,))
+        fp = np.asarray(f_prev, dtype=float)
+        if fp.shape == (N_CONTACTS, 3):
+            fp = fp.reshape(3 * N_CONTACTS)
+        f_prev = _array("f_prev", fp, (3 * N_CONTACTS,))
+        mu = _scalar("mu", mu, positive=True)
+        f_min = _scalar("f_min", f_min)
+        s = _alpha_sqrt(alpha)
+    else:
+        s = (math.sqrt(alpha[0]), math.sqrt(alpha[1]), math.sqrt(alpha[2]))
+    return _force_qp(p, n, p_o, active, W_des, f_prev, mu, s, f_min)
 
-    P = _pyramids_t(nn, mu)  # (4 edges, 3, 4 contacts)
-    all_active = bool(active.all())
-    if not all_active:
-        P[:, :, ~active] = 0.0
-    B = _block_diag_t(P)
-    G = _grasp_map(p, p_o, active, all_active)
-    f0 = (-f_min * nn * active[:, None]).reshape(3 * N_CONTACTS)
+
+_QP_CACHE: dict[tuple[bool, ...], tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _qp_template(mask: tuple[bool, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """``(idx, ub)`` for the activity pattern ``mask`` of the 4 contacts (cached,
+    read-only): the flat indices into the (12, 16) pyramid matrix of the diagonal
+    blocks of the active contacts (order of :func:`_block_index`), and the upper bounds
+    (16,) of λ (0 for inactive contacts, else +inf)."""
+    hit = _QP_CACHE.get(mask)
+    if hit is None:
+        idx = _block_index(N_CONTACTS).reshape(N_CONTACTS, -1)[list(mask)].ravel()
+        ub = np.repeat(np.where(mask, np.inf, 0.0), N_EDGES)
+        for arr in (idx, ub):
+            arr.setflags(write=False)
+        hit = _QP_CACHE[mask] = (idx, ub)
+    return hit
+
+
+def _force_qp(p: np.ndarray, n: np.ndarray, p_o: np.ndarray, active: np.ndarray,
+              W_des: np.ndarray, f_prev: np.ndarray, mu: float,
+              s: tuple[float, float, float], f_min: float) -> ForceQP:
+    """:func:`build_force_qp` on well-formed data (``s`` = the square roots of α).
+
+    The 3-vector geometry (normalisation, tangents, pyramid edges, skew matrices, the
+    offset f0) runs on Python floats, with the same floating-point operations in the
+    same order as the former whole-array numpy code (multiplications by the 0/1 of the
+    seeds and of the activity mask included, for the signed zeros); the matrix products
+    and ``b`` stay numpy. Cached per activity pattern: the block indices of B, the
+    identity part of G and the bounds."""
+    s1, s2, s3 = s
+    nn = _unit_rows("n", n.tolist())
+    mask = tuple(active.tolist())
+    b_idx, ub = _qp_template(mask)
+    G0, g_idx = _grasp_template(mask)
+    scale = math.sqrt(1.0 + mu * mu)
+    m = -f_min
+    edges: list[float] = []
+    f0l: list[float] = []
+    for (x, y, z), on in zip(nn, mask):
+        if on:
+            edges += _edges(x, y, z, mu, scale)
+            f0l += (m * x, m * y, m * z)  # f0_k = −f_min n_k
+        else:
+            f0l += (m * x * 0.0, m * y * 0.0, m * z * 0.0)
+    B = np.zeros((3 * N_CONTACTS, N_EDGES * N_CONTACTS))
+    B.put(b_idx, edges)  # eq. (12d), inactive blocks zero
+    G = G0.copy()
+    G.put(g_idx, _skew_entries(p.tolist(), p_o.tolist(), mask))  # eq. (12c)
+    f0 = np.array(f0l)
     GB = G @ B
 
-    m12, m6 = 3 * N_CONTACTS, 6
-    A = np.empty((2 * m12 + m6, N_EDGES * N_CONTACTS))
+    m12 = 3 * N_CONTACTS
+    A = np.empty((2 * m12 + 6, N_EDGES * N_CONTACTS))
     np.multiply(s1, B, out=A[:m12])
     np.multiply(s2, B, out=A[m12 : 2 * m12])
     np.multiply(s3, GB, out=A[2 * m12 :])
-    b = np.empty(2 * m12 + m6)
-    b[:m12] = -s1 * f0
-    b[m12 : 2 * m12] = s2 * (f_prev - f0)
-    b[2 * m12 :] = s3 * (W_des - G @ f0)
-
-    nl = N_EDGES * N_CONTACTS
-    if all_active:
-        ub = np.full(nl, np.inf)
-    else:
-        ub = np.where(np.repeat(active, N_EDGES), np.inf, 0.0)
-    qp = BoxQP(A=A, b=b, lb=np.zeros(nl), ub=ub)
+    b = np.concatenate((-s1 * f0, s2 * (f_prev - f0), s3 * (W_des - G @ f0)))
+    qp = BoxQP(A=A, b=b, lb=np.zeros(N_EDGES * N_CONTACTS), ub=ub.copy())
     return ForceQP(qp=qp, B=B, f0=f0, G=G, W_des=W_des)
 
 

@@ -140,11 +140,15 @@ class HandModel:
         """Pinocchio-order vector (12,) → hand order."""
         return np.asarray(x)[self.pin_index]
 
-    def kinematics(self, q: np.ndarray) -> HandKinematics:
-        """Forward kinematics, fingertip Jacobians and gravity at ``q`` (hand order) [rad]."""
-        q = np.asarray(q, dtype=float)
-        if q.shape != (12,) or not np.isfinite(q).all():
-            raise ValueError(f"q must be 12 finite joint angles, got shape {q.shape}")
+    def kinematics(self, q: np.ndarray, *, check: bool = True) -> HandKinematics:
+        """Forward kinematics, fingertip Jacobians and gravity at ``q`` (hand order) [rad].
+
+        ``check=False``: trusted call, ``q`` is not validated; the caller guarantees a
+        finite float64 array (12,) (e.g. an observation checked finite)."""
+        if check:
+            q = np.asarray(q, dtype=float)
+            if q.shape != (12,) or not np.isfinite(q).all():
+                raise ValueError(f"q must be 12 finite joint angles, got shape {q.shape}")
         m, d = self.model, self.data
         qp = self._q_pin
         qp[self.pin_index] = q

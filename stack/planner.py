@@ -11,6 +11,11 @@ Per control tick (2 ms) for the breaking finger ``I_b``:
 3. a solver backend returns ``q̇_des``; :func:`velocity_force_torque` turns it into the
    finger torque of eq. (9);
 4. :func:`should_terminate` ends the gait when ``Q̇ = cᵀ q̇_des < δ`` (end of Sec. 4.2).
+
+Trusted calls: :func:`build_gait_lp` and :func:`velocity_force_torque` take a keyword
+``check``; ``check=False`` skips the argument validation for a caller that knows its
+data is well formed (see each docstring), with the same result bit for bit. A zero
+normal in eq. (9) still raises.
 """
 
 from __future__ import annotations
@@ -90,7 +95,7 @@ class GaitLP:
     repair_stage: int = REPAIR_NONE
 
 
-def build_gait_lp(c, a, qdot_prev, qdot_min, qdot_max, sigma) -> GaitLP:
+def build_gait_lp(c, a, qdot_prev, qdot_min, qdot_max, sigma, *, check: bool = True) -> GaitLP:
     """Build the gait LP (8) in minimisation form.
 
     ``max cᵀq̇`` (8a) becomes ``min (−c)ᵀq̇``; the box is the intersection of (8b) and (8d)::
@@ -122,27 +127,35 @@ def build_gait_lp(c, a, qdot_prev, qdot_min, qdot_max, sigma) -> GaitLP:
         qdot_min, qdot_max: Joint-velocity bounds (8b), scalar or shape (3,) [rad/s]; must
             satisfy ``q̇_min ≤ 0 ≤ q̇_max``.
         sigma: Rate limit σ of (8d), scalar ``≥ 0`` [rad/s] (joint acceleration ≤ σ/T_s).
+        check: ``False``: trusted call, no validation (see the module doc): ``c``, ``a``,
+            ``qdot_prev`` finite float arrays (3,), ``qdot_min``, ``qdot_max`` floats with
+            ``q̇_min ≤ 0 ≤ q̇_max``, ``sigma`` a float ``≥ 0``.
 
     Raises:
         ValueError: wrong shapes, non-finite input, ``σ < 0`` or bounds not bracketing 0.
     """
-    c = _array("c", c, (_N,))
-    a = _array("a", a, (_N,))
-    qdot_prev = _array("qdot_prev", qdot_prev, (_N,))
-    vmin = _bound("qdot_min", qdot_min)
-    vmax = _bound("qdot_max", qdot_max)
-    sigma = _scalar("sigma", sigma)
-    if sigma < 0.0:
-        raise ValueError(f"sigma must be >= 0, got {sigma}")
-    if not ((vmin <= 0.0).all() and (vmax >= 0.0).all()):
-        raise ValueError(
-            f"velocity bounds must satisfy qdot_min <= 0 <= qdot_max, got {vmin}, {vmax}"
-        )
+    if check:
+        c = _array("c", c, (_N,))
+        a = _array("a", a, (_N,))
+        qdot_prev = _array("qdot_prev", qdot_prev, (_N,))
+        vmin = _bound("qdot_min", qdot_min)
+        vmax = _bound("qdot_max", qdot_max)
+        sigma = _scalar("sigma", sigma)
+        if sigma < 0.0:
+            raise ValueError(f"sigma must be >= 0, got {sigma}")
+        if not ((vmin <= 0.0).all() and (vmax >= 0.0).all()):
+            raise ValueError(
+                f"velocity bounds must satisfy qdot_min <= 0 <= qdot_max, got {vmin}, {vmax}"
+            )
+    else:
+        vmin = np.full(_N, qdot_min, dtype=float)
+        vmax = np.full(_N, qdot_max, dtype=float)
     cost = -c
 
     lb = np.maximum(vmin, qdot_prev - sigma)
     ub = np.minimum(vmax, qdot_prev + sigma)
-    if (lb <= ub).all() and _meets_plane(a, lb, ub):
+    al, ll, ul = a.tolist(), lb.tolist(), ub.tolist()
+    if all(x <= y for x, y in zip(ll, ul)) and _meets_plane(al, ll, ul):
         return GaitLP(LinearProgram(cost, a, 0.0, lb, ub), repaired=False)
 
     # Stage 1: σ-box around the projection of q̇_prev onto the tangent plane.
@@ -155,7 +168,7 @@ def build_gait_lp(c, a, qdot_prev, qdot_min, qdot_max, sigma) -> GaitLP:
     x0 = np.clip(x0, vmin, vmax)
     lb = np.maximum(vmin, x0 - sigma)
     ub = np.minimum(vmax, x0 + sigma)
-    if _meets_plane(a, lb, ub):
+    if _meets_plane(al, lb.tolist(), ub.tolist()):
         return GaitLP(LinearProgram(cost, a, 0.0, lb, ub), repaired=True,
                       repair_stage=REPAIR_RECENTRED)
 
@@ -164,17 +177,24 @@ def build_gait_lp(c, a, qdot_prev, qdot_min, qdot_max, sigma) -> GaitLP:
                   repair_stage=REPAIR_VELOCITY_BOX)
 
 
-def _meets_plane(a: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> bool:
+def _meets_plane(a: list, lb: list, ub: list) -> bool:
     """Whether ``{aᵀx = 0}`` meets the box ``[lb, ub]`` (interval arithmetic, as
-    :meth:`LinearProgram.is_feasible`)."""
-    al = a * lb
-    au = a * ub
-    lo = np.minimum(al, au).sum()
-    hi = np.maximum(al, au).sum()
-    return bool(lo <= 0.0 <= hi)
+    :meth:`LinearProgram.is_feasible`), on Python floats: the same products and
+    left-to-right sums as numpy's ``a * lb`` and ``np.minimum(a * lb, a * ub).sum()``.
+    Where the min/max of ±0 is ambiguous only the sign of a zero sum can differ, which
+    the test ``lo ≤ 0 ≤ hi`` does not see."""
+    lo = hi = 0.0
+    for ai, li, ui in zip(a, lb, ub):
+        x, y = ai * li, ai * ui
+        if y < x:
+            x, y = y, x
+        lo += x
+        hi += y
+    return lo <= 0.0 <= hi
 
 
-def velocity_force_torque(qdot_des, qdot_act, J, n, f_des, f_act, Kv, Kf) -> np.ndarray:
+def velocity_force_torque(qdot_des, qdot_act, J, n, f_des, f_act, Kv, Kf, *,
+                          check: bool = True) -> np.ndarray:
     """Velocity-force controller of eq. (9) for the breaking finger, shape (3,) [N·m].
 
     ``τ = K_v (q̇_des − q̇_act) + K_f Jᵀ (−n) (f_des − f_act)``
@@ -197,15 +217,21 @@ def velocity_force_torque(qdot_des, qdot_act, J, n, f_des, f_act, Kv, Kf) -> np.
         Kv: Velocity gain, shape (3, 3) [N·m·s/rad] (paper: diag(0.1, 0.1, 0.1)).
         Kf: Force gain, shape (3, 3), dimensionless — it maps the joint torque ``Jᵀ F``
             [N·m] to a torque [N·m] (paper: diag(1, 1, 1)).
+        check: ``False``: trusted call, no validation (see the module doc): the arrays
+            finite float64 of the shapes above, ``f_des``, ``f_act`` finite floats. A zero
+            ``n`` still raises.
     """
-    qdot_des = _array("qdot_des", qdot_des, (_N,))
-    qdot_act = _array("qdot_act", qdot_act, (_N,))
-    J = _array("J", J, (3, _N))
-    n = _array("n", n, (3,))
-    Kv = _array("Kv", Kv, (_N, _N))
-    Kf = _array("Kf", Kf, (_N, _N))
-    f_des = _scalar("f_des", f_des)
-    f_act = _scalar("f_act", f_act)
+    if check:
+        qdot_des = _array("qdot_des", qdot_des, (_N,))
+        qdot_act = _array("qdot_act", qdot_act, (_N,))
+        J = _array("J", J, (3, _N))
+        n = _array("n", n, (3,))
+        Kv = _array("Kv", Kv, (_N, _N))
+        Kf = _array("Kf", Kf, (_N, _N))
+        f_des = _scalar("f_des", f_des)
+        f_act = _scalar("f_act", f_act)
+    else:
+        f_des, f_act = float(f_des), float(f_act)
     norm = math.sqrt(n.dot(n))  # == np.linalg.norm(n)
     if not norm > 0.0:
         raise ValueError("n must be a non-zero surface normal")

@@ -21,14 +21,16 @@ from .model import DEFAULT_URDF, FINGERS, JOINT_NAMES, TIP_LINKS
 
 #: Fingertip sphere radius [m] (must equal urdf/hand4/generate.py's TIP_RADIUS).
 TIP_RADIUS = 0.010
-#: Reflected rotor inertia per joint [kg·m²] (motor rotor × gear ratio², e.g. a 5e-8
+#: Reflected rotor inertia per joint [kg·m²] (motor rotor × gear ratio², e.g. a 2e-8
 #: kg·m² rotor behind a 100:1 gear); set on the MuJoCo joints by the plant and mirrored
 #: in Pinocchio (``HandModel(armature=...)``). With the earlier 2e-5 the distal joint's
 #: inertia (6e-5 kg·m²) made the velocity loop of eq. (9) (K_v = 0.1 N·m·s/rad at 500 Hz,
 #: K_v·dt/M = 3.2 > 2) unstable as soon as commands arrived one tick late: every gait
-#: aborted and the object fell at 8 s. With 5e-4 the closed loop is unchanged without
-#: delay (40 s: 7.60 rad, 36 gaits) and tolerates a 3-tick (6 ms) command delay.
-ARMATURE = 5e-4
+#: aborted and the object fell at 8 s. Measured with 2e-4 (20 s runs): holds with a
+#: constant 1-tick delay and with random 0-3-tick delays as a realtime plant applies them,
+#: not with a constant 2-tick delay (3e-4 and 5e-4 do, but each dropped one of the six
+#: 40 s ellipsoid / r + 20 % runs over the three solvers, 2e-4 none). See the note of #4.
+ARMATURE = 2e-4
 
 
 @dataclass(frozen=True)

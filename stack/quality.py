@@ -26,6 +26,13 @@ edges, i.e. in the cone opposite a vertex ``v``: the vertex is swallowed and the
 triangle of ``x`` and the other two vertices, whose doubled area is ``A − d_e1 − d_e2``
 because the three ``d_e`` sum to ``A``). ``Q_o`` is therefore **convex** and piecewise
 linear in ``x``, continuous everywhere, and not differentiable on the three edge lines.
+
+Trusted calls. :func:`select_breaking_finger`, :func:`grasp_quality` and
+:func:`quality_rate_coefficients` take a keyword ``check``: ``check=False`` skips the
+argument validation for a caller that knows its data is well formed (finite float arrays
+of the documented shapes, valid joint limits and weights; each docstring lists them).
+The result is the same bit for bit (one implementation behind both). Collinear static
+contacts still raise: that is part of eq. (2), not validation.
 """
 
 from __future__ import annotations
@@ -126,8 +133,14 @@ def hand_manipulability(q, q_min, q_max) -> float:
     """
     q = _array("q", q, (N_FINGERS, N_JOINTS))
     lo, hi = _limits(q_min, q_max, q.shape)
+    return _hand_manipulability(q, lo, hi)
+
+
+def _hand_manipulability(q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+    """:func:`hand_manipulability` on validated arrays (``np.add.reduce`` is what
+    ``np.sum`` calls)."""
     r = (q - 0.5 * (lo + hi)) / (hi - lo)
-    return float(-0.5 * np.sum(r * r))
+    return float(-0.5 * np.add.reduce(r * r, axis=None))
 
 
 def finger_manipulability(q_k, q_min_k, q_max_k) -> float:
@@ -153,7 +166,7 @@ def finger_manipulability(q_k, q_min_k, q_max_k) -> float:
 # --------------------------------------------------------------------------------------
 
 
-def _plane_geometry(p_static: np.ndarray, p_free: np.ndarray, axes: bool = True):
+def _plane_geometry(p_static, p_free, axes: bool = True):
     """Plane frame of ``p_static`` and the edge functions of the projected free point.
 
     Plane coordinates: origin ``p1``, axes ``e1 = (p2 − p1)/‖p2 − p1‖`` and ``e2 = m × e1``
@@ -166,9 +179,11 @@ def _plane_geometry(p_static: np.ndarray, p_free: np.ndarray, axes: bool = True)
     edge vectors in plane coordinates [m]; ``e1, e2`` the in-plane axes (3,) (``None`` when
     ``axes`` is false: :func:`object_quality` does not need them). Written with scalar
     arithmetic: this runs every control tick and ``np.cross`` on 3-vectors is slow.
+    ``p_static`` and ``p_free`` are Python sequences of floats (three 3-sequences, one
+    3-sequence), e.g. from ``ndarray.tolist()``; ``e1``, ``e2`` are tuples.
     """
-    (p1x, p1y, p1z), (p2x, p2y, p2z), (p3x, p3y, p3z) = p_static.tolist()
-    fx, fy, fz = p_free.tolist()
+    (p1x, p1y, p1z), (p2x, p2y, p2z), (p3x, p3y, p3z) = p_static
+    fx, fy, fz = p_free
     ux, uy, uz = p2x - p1x, p2y - p1y, p2z - p1z
     wx, wy, wz = p3x - p1x, p3y - p1y, p3z - p1z
     rx, ry, rz = fx - p1x, fy - p1y, fz - p1z
@@ -199,9 +214,10 @@ def _plane_geometry(p_static: np.ndarray, p_free: np.ndarray, axes: bool = True)
     )
     if not axes:
         return a2, d, edges, None, None
-    e1 = np.array((ux, uy, uz)) / lu
+    e1 = (ux / lu, uy / lu, uz / lu)
     # m × e1 = (n × u) / (A l)
-    e2 = np.array((ny * uz - nz * uy, nz * ux - nx * uz, nx * uy - ny * ux)) / (a2 * lu)
+    al = a2 * lu
+    e2 = ((ny * uz - nz * uy) / al, (nz * ux - nx * uz) / al, (nx * uy - ny * ux) / al)
     return a2, d, edges, e1, e2
 
 
@@ -223,11 +239,12 @@ def object_quality(p_static, p_free) -> float:
     """
     p_static = _array("p_static", p_static, (3, 3))
     p_free = _array("p_free", p_free, (3,))
-    return _object_quality(p_static, p_free)
+    return _object_quality(p_static.tolist(), p_free.tolist())
 
 
-def _object_quality(p_static: np.ndarray, p_free: np.ndarray) -> float:
-    """:func:`object_quality` on already validated arrays."""
+def _object_quality(p_static, p_free) -> float:
+    """:func:`object_quality` on validated data as Python sequences (see
+    :func:`_plane_geometry`)."""
     a2, d, _, _, _ = _plane_geometry(p_static, p_free, axes=False)
     return a2 + sum(-de for de in d if de < 0.0)
 
@@ -270,7 +287,13 @@ def object_quality_gradient(p_static, p_free) -> np.ndarray:
     """
     p_static = _array("p_static", p_static, (3, 3))
     p_free = _array("p_free", p_free, (3,))
-    _, d, edges, e1, e2 = _plane_geometry(p_static, p_free)
+    return np.array(_object_quality_gradient(p_static.tolist(), p_free.tolist()))
+
+
+def _object_quality_gradient(p_static, p_free) -> tuple[float, float, float]:
+    """:func:`object_quality_gradient` on validated data as Python sequences; a tuple
+    (elementwise the same operations as the numpy ``g1 * e1 + g2 * e2``)."""
+    _, d, edges, (e1x, e1y, e1z), (e2x, e2y, e2z) = _plane_geometry(p_static, p_free)
     # ∇_x d_e = rot90(edge) = (−edge_y, edge_x) points to the triangle's side, so the
     # gradient of max(0, −d_e) when d_e < 0 is −rot90(edge) = ‖edge‖ · n_out.
     g1 = g2 = 0.0
@@ -278,7 +301,7 @@ def object_quality_gradient(p_static, p_free) -> np.ndarray:
         if de < 0.0:  # strictly beyond this edge line (see "Hull-degenerate boundaries")
             g1 += ey
             g2 -= ex
-    return g1 * e1 + g2 * e2
+    return g1 * e1x + g2 * e2x, g1 * e1y + g2 * e2y, g1 * e1z + g2 * e2z
 
 
 # --------------------------------------------------------------------------------------
@@ -304,7 +327,7 @@ class GraspQuality:
 
 
 def grasp_quality(q, q_min, q_max, p, free, *, w1: float = W1_DEFAULT,
-                  w2: float = W2_DEFAULT) -> GraspQuality:
+                  w2: float = W2_DEFAULT, check: bool = True) -> GraspQuality:
     """Overall quality ``Q = w1 Q_o + w2 Q_h`` of eq. (3) for a given free finger.
 
     ``Q_o`` (eq. 2) uses the other three points of ``p`` (in index order) as the static
@@ -316,12 +339,22 @@ def grasp_quality(q, q_min, q_max, p, free, *, w1: float = W1_DEFAULT,
         p: Contact / fingertip points, shape (4, 3) [m].
         free: Index ``I_b`` of the free finger, 0..3.
         w1, w2: Weights of eq. (3), ``> 0`` (paper: 0.99 and 0.01).
+        check: ``False``: trusted call, no validation (see the module doc): ``q``,
+            ``q_min``, ``q_max``, ``p`` finite float arrays (4, 3) with ``q_max > q_min``,
+            ``free`` an int 0..3, ``w1``, ``w2`` floats > 0. Collinear static contacts
+            still raise.
     """
-    free = _finger_index("free", free)
-    p = _array("p", p, (N_FINGERS, 3))
-    w1, w2 = _weights(w1, w2)
-    q_o = _object_quality(p[_OTHERS[free]], p[free])  # p validated: no re-check
-    q_h = hand_manipulability(q, q_min, q_max)
+    if check:
+        free = _finger_index("free", free)
+        p = _array("p", p, (N_FINGERS, 3))
+        w1, w2 = _weights(w1, w2)
+        rows = p.tolist()
+        q_o = _object_quality([rows[i] for i in _OTHERS_ROWS[free]], rows[free])
+        q_h = hand_manipulability(q, q_min, q_max)
+    else:
+        rows = p.tolist()
+        q_o = _object_quality([rows[i] for i in _OTHERS_ROWS[free]], rows[free])
+        q_h = _hand_manipulability(q, q_min, q_max)
     return GraspQuality(Q=w1 * q_o + w2 * q_h, Q_o=q_o, Q_h=q_h, free=free)
 
 
@@ -386,23 +419,29 @@ def joint_limit_weights(q_k, q_min_k, q_max_k, q_thres_k=None) -> np.ndarray:
     """
     q_k = _array("q_k", q_k, (N_JOINTS,))
     lo, hi = _limits(q_min_k, q_max_k, q_k.shape)
-    return _joint_limit_weights(q_k, lo, hi, q_thres_k)
+    return _joint_limit_weights(q_k, lo, hi, _thresholds(q_thres_k, lo, hi, q_k.shape))
 
 
-def _joint_limit_weights(q, lo, hi, q_thres) -> np.ndarray:
+def _thresholds(q_thres, lo: np.ndarray, hi: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """Validated c-weight thresholds of ``shape`` (``None`` → :func:`default_q_thres`)."""
     rng = hi - lo
     if q_thres is None:
-        thres = Q_THRES_FRACTION * rng
-    else:
-        thres = np.asarray(q_thres, dtype=float)
-        if thres.shape != q.shape:
-            thres = np.broadcast_to(thres, q.shape)
-        # NaN and ±inf fail one of the two comparisons, so this is also the finiteness
-        # check
-        if not ((thres >= 0.0) & (thres < 0.5 * rng)).all():
-            raise ValueError(
-                f"q_thres must satisfy 0 <= q_thres < (q_max - q_min)/2, got {thres}"
-            )
+        return Q_THRES_FRACTION * rng
+    thres = np.asarray(q_thres, dtype=float)
+    if thres.shape != shape:
+        thres = np.broadcast_to(thres, shape)
+    # NaN and ±inf fail one of the two comparisons, so this is also the finiteness check
+    if not ((thres >= 0.0) & (thres < 0.5 * rng)).all():
+        raise ValueError(
+            f"q_thres must satisfy 0 <= q_thres < (q_max - q_min)/2, got {thres}"
+        )
+    return thres
+
+
+def _joint_limit_weights(q: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                         thres: np.ndarray) -> np.ndarray:
+    """:func:`joint_limit_weights` on validated arrays (``thres`` from :func:`_thresholds`)."""
+    rng = hi - lo
     mid = 0.5 * (lo + hi)
     dev = q - mid
     c = np.ones_like(q)
@@ -421,7 +460,7 @@ def _joint_limit_weights(q, lo, hi, q_thres) -> np.ndarray:
 
 def quality_rate_coefficients(p_static, p_free, J_free, q_k, q_min_k, q_max_k,
                               q_thres_k=None, w1: float = W1_DEFAULT,
-                              w2: float = W2_DEFAULT) -> np.ndarray:
+                              w2: float = W2_DEFAULT, *, check: bool = True) -> np.ndarray:
     """Coefficients ``c`` of the quality rate ``Q̇ = cᵀ q̇_Ib`` (eq. 7), shape (3,).
 
     ``c = w1 J_freeᵀ ∇Q_o + w2 · c_w ⊙ (q̄ − q) / (q_max − q_min)²`` where ``∇Q_o`` is
@@ -440,15 +479,46 @@ def quality_rate_coefficients(p_static, p_free, J_free, q_k, q_min_k, q_max_k,
         q_min_k, q_max_k: Its joint limits, shape (3,) [rad].
         q_thres_k: c-weight thresholds [rad] (``None`` → :func:`default_q_thres`).
         w1, w2: Weights of eq. (3).
+        check: ``False``: trusted call, no validation (see the module doc):
+            ``p_static`` (3, 3), ``p_free`` (3,), ``J_free`` (3, 3), ``q_k``, ``q_min_k``,
+            ``q_max_k`` (3,) finite float arrays with ``q_max_k > q_min_k``, ``q_thres_k``
+            ``None`` or a valid float array (3,), ``w1``, ``w2`` floats > 0. Collinear
+            static contacts still raise.
     """
-    J_free = _array("J_free", J_free, (3, 3))
-    q_k = _array("q_k", q_k, (N_JOINTS,))
-    lo, hi = _limits(q_min_k, q_max_k, q_k.shape)
-    w1, w2 = _weights(w1, w2)
-    grad_o = object_quality_gradient(p_static, p_free)
-    rng = hi - lo
-    cw = _joint_limit_weights(q_k, lo, hi, q_thres_k)
-    return w1 * (J_free.T @ grad_o) + w2 * cw * (0.5 * (lo + hi) - q_k) / (rng * rng)
+    if check:
+        J_free = _array("J_free", J_free, (3, 3))
+        q_k = _array("q_k", q_k, (N_JOINTS,))
+        q_min_k, q_max_k = _limits(q_min_k, q_max_k, q_k.shape)
+        w1, w2 = _weights(w1, w2)
+        grad_o = object_quality_gradient(p_static, p_free)
+        thres = _thresholds(q_thres_k, q_min_k, q_max_k, q_k.shape)
+    else:
+        grad_o = np.array(_object_quality_gradient(p_static.tolist(), p_free.tolist()))
+        thres = Q_THRES_FRACTION * (q_max_k - q_min_k) if q_thres_k is None else q_thres_k
+    return _rate_coefficients(grad_o, J_free, q_k, q_min_k, q_max_k, thres, w1, w2)
+
+
+def _rate_coefficients(grad_o: np.ndarray, J_free: np.ndarray, q: np.ndarray, lo: np.ndarray,
+                       hi: np.ndarray, thres: np.ndarray, w1: float, w2: float) -> np.ndarray:
+    """Eq. (7) from ``∇Q_o`` on validated arrays (all (3,), ``thres`` too):
+    ``w1 J_freeᵀ ∇Q_o + w2 c_w (q̄ − q) / (q_max − q_min)²``, elementwise on Python floats
+    in the order of the former numpy expression (the matrix product stays numpy). The
+    usual case, every joint within its threshold (``c_w = 1``), is decided on Python
+    floats too; otherwise ``c_w`` comes from :func:`_joint_limit_weights` (numpy ``log``)."""
+    jg = (J_free.T @ grad_o).tolist()
+    ql, lol, hil, tl = q.tolist(), lo.tolist(), hi.tolist(), thres.tolist()
+    mid = [0.5 * (a + b) for a, b in zip(lol, hil)]
+    cw = (1.0, 1.0, 1.0)
+    for qi, mi, ti in zip(ql, mid, tl):
+        dev = qi - mi
+        if dev < -ti or dev > ti:
+            cw = _joint_limit_weights(q, lo, hi, thres).tolist()
+            break
+    out = []
+    for i in range(N_JOINTS):
+        rng = hil[i] - lol[i]
+        out.append(w1 * jg[i] + w2 * cw[i] * (mid[i] - ql[i]) / (rng * rng))
+    return np.array(out)
 
 
 # --------------------------------------------------------------------------------------
@@ -471,21 +541,29 @@ def remaining_quality(p, k) -> float:
 
 
 _OTHERS = np.array([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]])
-# transposed so that p.T[:, _OTHERS_T[i]] is the (3, 4) array of the i-th vertices
-_OTHERS_T = np.ascontiguousarray(_OTHERS.T)
 
 
-def _remaining_qualities(p: np.ndarray) -> np.ndarray:
-    """``remaining_quality(p, k)`` for k = 0..3 at once, shape (4,) [m²].
+def _remaining_qualities(rows) -> list[float]:
+    """``remaining_quality(p, k)`` for k = 0..3 at once [m²], from the rows of ``p`` as
+    Python sequences (``p.tolist()``).
 
-    Explicit component arithmetic (the same operations, in the same order, as
-    ``np.linalg.norm(np.cross(b − a, c − a), axis=1)``, without their overhead)."""
-    t = p.T[:, _OTHERS_T]  # (3 xyz, 3 vertices, 4 triangles)
-    (ux, uy, uz), (wx, wy, wz) = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
-    cx = uy * wz - uz * wy
-    cy = uz * wx - ux * wz
-    cz = ux * wy - uy * wx
-    return np.sqrt(cx * cx + cy * cy + cz * cz)
+    Explicit component arithmetic on Python floats (the same operations, in the same
+    order, as ``np.linalg.norm(np.cross(b − a, c − a), axis=1)``, without their
+    overhead)."""
+    out = []
+    for i, j, k in _OTHERS_ROWS:
+        (ax, ay, az), (bx, by, bz), (cx, cy, cz) = rows[i], rows[j], rows[k]
+        ux, uy, uz = bx - ax, by - ay, bz - az
+        wx, wy, wz = cx - ax, cy - ay, cz - az
+        nx = uy * wz - uz * wy
+        ny = uz * wx - ux * wz
+        nz = ux * wy - uy * wx
+        out.append(math.sqrt(nx * nx + ny * ny + nz * nz))
+    return out
+
+
+#: ``_OTHERS`` as Python tuples (index lists of the three other fingers).
+_OTHERS_ROWS = tuple(tuple(int(i) for i in row) for row in _OTHERS)
 
 
 def _remaining_quality(p: np.ndarray, k: int) -> float:
@@ -494,7 +572,7 @@ def _remaining_quality(p: np.ndarray, k: int) -> float:
 
 
 def select_breaking_finger(q, q_min, q_max, p, w1: float = W1_DEFAULT,
-                           w2: float = W2_DEFAULT, current=None) -> int:
+                           w2: float = W2_DEFAULT, current=None, *, check: bool = True) -> int:
     """Choose the breaking finger ``I_b`` (Sec. 3).
 
     The paper: "the preferred finger for gaiting is the one with small finger
@@ -515,17 +593,33 @@ def select_breaking_finger(q, q_min, q_max, p, w1: float = W1_DEFAULT,
         w1, w2: Weights of eq. (3), ``> 0``.
         current: Index of a finger that is already free, or ``None``; if given it is
             returned unchanged.
+        check: ``False``: trusted call, no validation (see the module doc): ``q``, ``p``
+            finite float arrays (4, 3), ``q_min``, ``q_max`` finite (4, 3) or (3,) with
+            ``q_max > q_min``, ``w1``, ``w2`` floats > 0, ``current`` None or an int 0..3.
 
     Returns:
         The finger index 0..3.
     """
-    if current is not None:
-        return _finger_index("current", current)
-    q = _array("q", q, (N_FINGERS, N_JOINTS))
-    lo, hi = _limits(q_min, q_max, q.shape)
-    p = _array("p", p, (N_FINGERS, 3))
-    w1, w2 = _weights(w1, w2)
-    r = (q - 0.5 * (lo + hi)) / (hi - lo)  # (3,) limits broadcast over the fingers
-    fm = -np.sum(r * r, axis=1)  # finger manipulability per finger
-    rq = _remaining_qualities(p)
-    return int(np.argmax(w1 * rq - w2 * fm))
+    if check:
+        if current is not None:
+            return _finger_index("current", current)
+        q = _array("q", q, (N_FINGERS, N_JOINTS))
+        q_min, q_max = _limits(q_min, q_max, q.shape)
+        p = _array("p", p, (N_FINGERS, 3))
+        w1, w2 = _weights(w1, w2)
+    elif current is not None:
+        return current
+    r = (q - 0.5 * (q_min + q_max)) / (q_max - q_min)  # (3,) limits broadcast over the fingers
+    # finger manipulability per finger (np.add.reduce is what np.sum calls)
+    fm = [-x for x in np.add.reduce(r * r, axis=1).tolist()]
+    rq = _remaining_qualities(p.tolist())
+    # np.argmax(w1 rq − w2 fm) on Python floats: the first maximum (or the first NaN)
+    best, top = 0, w1 * rq[0] - w2 * fm[0]
+    if top == top:
+        for k in range(1, N_FINGERS):
+            score = w1 * rq[k] - w2 * fm[k]
+            if not score <= top:
+                best, top = k, score
+                if score != score:
+                    break
+    return best
