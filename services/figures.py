@@ -12,6 +12,7 @@ Telemetry messages carry only the counters that have a field in the wire format
 from __future__ import annotations
 
 import logging
+from array import array
 from collections import Counter
 
 import numpy as np
@@ -92,9 +93,11 @@ class TransportFigures:
     def __init__(self, mode: str, log: logging.Logger) -> None:
         self.mode = mode
         self.rejected = Rejections(log)
-        self.rtt: list[float] = []
-        self.compute: list[float] = []
-        self.period: list[float] = []
+        # per-tick samples as packed float64 (8 B each; a list of floats costs 32 B per
+        # sample: 3.7 MB/min of growth in the 10-minute soak)
+        self.rtt = array("d")
+        self.compute = array("d")
+        self.period = array("d")
         self.late_ticks = 0
         self.held_ticks = 0
         self.safe_hold_ticks = 0
