@@ -714,7 +714,9 @@ def _force_qp(p: np.ndarray, n: np.ndarray, p_o: np.ndarray, active: np.ndarray,
     np.multiply(s2, B, out=A[m12 : 2 * m12])
     np.multiply(s3, GB, out=A[2 * m12 :])
     b = np.concatenate((-s1 * f0, s2 * (f_prev - f0), s3 * (W_des - G @ f0)))
-    qp = BoxQP(A=A, b=b, lb=np.zeros(N_EDGES * N_CONTACTS), ub=ub.copy())
+    # A, b, lb, ub are built here from validated (or trusted) arguments: finite, shapes
+    # right, ub ∈ {0, +inf}; the solver backends still refuse non-finite data ("invalid")
+    qp = BoxQP.trusted(A=A, b=b, lb=np.zeros(N_EDGES * N_CONTACTS), ub=ub.copy())
     return ForceQP(qp=qp, B=B, f0=f0, G=G, W_des=W_des)
 
 

@@ -151,12 +151,13 @@ def build_gait_lp(c, a, qdot_prev, qdot_min, qdot_max, sigma, *, check: bool = T
         vmin = np.full(_N, qdot_min, dtype=float)
         vmax = np.full(_N, qdot_max, dtype=float)
     cost = -c
+    make = LinearProgram if check else LinearProgram.trusted
 
     lb = np.maximum(vmin, qdot_prev - sigma)
     ub = np.minimum(vmax, qdot_prev + sigma)
     al, ll, ul = a.tolist(), lb.tolist(), ub.tolist()
     if all(x <= y for x, y in zip(ll, ul)) and _meets_plane(al, ll, ul):
-        return GaitLP(LinearProgram(cost, a, 0.0, lb, ub), repaired=False)
+        return GaitLP(make(cost, a, 0.0, lb, ub), repaired=False)
 
     # Stage 1: σ-box around the projection of q̇_prev onto the tangent plane.
     x0 = qdot_prev
@@ -169,11 +170,11 @@ def build_gait_lp(c, a, qdot_prev, qdot_min, qdot_max, sigma, *, check: bool = T
     lb = np.maximum(vmin, x0 - sigma)
     ub = np.minimum(vmax, x0 + sigma)
     if _meets_plane(al, lb.tolist(), ub.tolist()):
-        return GaitLP(LinearProgram(cost, a, 0.0, lb, ub), repaired=True,
+        return GaitLP(make(cost, a, 0.0, lb, ub), repaired=True,
                       repair_stage=REPAIR_RECENTRED)
 
     # Stage 2: the velocity bounds alone (contain 0, which is on the plane).
-    return GaitLP(LinearProgram(cost, a, 0.0, vmin.copy(), vmax.copy()), repaired=True,
+    return GaitLP(make(cost, a, 0.0, vmin.copy(), vmax.copy()), repaired=True,
                   repair_stage=REPAIR_VELOCITY_BOX)
 
 

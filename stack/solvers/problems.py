@@ -66,6 +66,16 @@ class LinearProgram:
         if (self.ub < self.lb).any():
             raise ProblemError(f"ub < lb at {np.flatnonzero(self.ub < self.lb).tolist()}")
 
+    @classmethod
+    def trusted(cls, c: np.ndarray, a_eq: np.ndarray, b_eq: float, lb: np.ndarray,
+                ub: np.ndarray) -> LinearProgram:
+        """The same problem without validation (per-tick path): the caller guarantees
+        finite float64 vectors of one length, ``ub ≥ lb`` and a finite float ``b_eq``."""
+        lp = object.__new__(cls)
+        for name, value in (("c", c), ("a_eq", a_eq), ("b_eq", b_eq), ("lb", lb), ("ub", ub)):
+            object.__setattr__(lp, name, value)
+        return lp
+
     @property
     def n(self) -> int:
         return self.c.shape[0]
@@ -125,6 +135,19 @@ class BoxQP:
         At = A.T
         object.__setattr__(self, "H", 2.0 * At @ A)
         object.__setattr__(self, "g", -2.0 * At @ self.b)
+
+    @classmethod
+    def trusted(cls, A: np.ndarray, b: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> BoxQP:
+        """The same problem without validation (per-tick path): the caller guarantees a
+        finite float64 ``A`` (m, n), finite ``b`` (m,) and ``lb`` (n,), ``ub ≥ lb`` (n,).
+        ``H`` and ``g`` are computed exactly as by the validating constructor."""
+        qp = object.__new__(cls)
+        for name, value in (("A", A), ("b", b), ("lb", lb), ("ub", ub)):
+            object.__setattr__(qp, name, value)
+        At = A.T
+        object.__setattr__(qp, "H", 2.0 * At @ A)
+        object.__setattr__(qp, "g", -2.0 * At @ b)
+        return qp
 
     @property
     def n(self) -> int:
