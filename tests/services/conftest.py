@@ -122,3 +122,66 @@ def spawn():
     finally:
         for c in children:
             c.kill()
+
+
+# ---------------------------------------------------------------------- run comparisons
+#: Wall-time fields of a summary / series: they may differ between two runs of one experiment.
+WALL_SUMMARY = {"tick_us", "stage_us_p50"}
+WALL_SERIES = {"t_kinematics", "t_quality", "t_lp", "t_qp", "tick_s"}
+
+
+def spec_of(argv: list[str]):
+    """The experiment spec the CLI builds from run options ``argv``."""
+    import argparse
+
+    from services.cli import build_spec
+    from services.options import add_run_options
+
+    p = argparse.ArgumentParser()
+    add_run_options(p)
+    return build_spec(p.parse_args(argv))
+
+
+def same(a, b) -> bool:
+    """Equality of JSON-like values with NaN equal to NaN."""
+    import math
+
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return a == b
+
+
+def assert_equals_in_process(summary: dict, series: dict, argv: list[str]):
+    """Assert that a service run's ``summary`` (from summary.json) and ``series`` equal an
+    in-process run of the same run options, wall-time fields aside, series bit for bit.
+    Returns the in-process result."""
+    import json
+
+    import numpy as np
+
+    from stack.experiment import run_experiment
+
+    ref = run_experiment(spec_of(argv))
+    for key, value in ref.summary.items():
+        if key not in WALL_SUMMARY:
+            assert same(summary[key], json.loads(json.dumps(value, default=float))), (key, summary[key], value)
+    for key, value in ref.series.items():
+        if key not in WALL_SERIES:
+            np.testing.assert_array_equal(series[key], value, err_msg=key)
+    return ref
+
+
+def wait_matching(publisher, timeout: float) -> None:
+    """Block until ``publisher`` has a matching subscriber, at most ``timeout`` [s]."""
+    import time
+
+    tick = threading.Event()
+    deadline = time.monotonic() + timeout
+    while not publisher.matching:
+        if time.monotonic() > deadline:
+            raise AssertionError(f"no subscriber matched {publisher.key} within {timeout} s")
+        tick.wait(0.005)

@@ -33,7 +33,6 @@ Counting identities (a lockstep run, from the snapshot taken before injecting):
 
 from __future__ import annotations
 
-import argparse
 import json
 import re
 import struct
@@ -41,20 +40,16 @@ import time
 
 import numpy as np
 
-from services.cli import build_spec
-from services.options import NetworkOptions, add_run_options
+from services.options import NetworkOptions
 from services.transport import Node, ReceiveTimeout
 from stack import codec
 from stack.codec import Event, Kind
-from stack.experiment import run_experiment
 
-from .conftest import endpoint, free_port
+from .conftest import assert_equals_in_process, endpoint, free_port, wait_matching
 
 RIG = "inject-t"
 OTHER_RIG = b"other-rig".ljust(codec.RIG_BYTES, b"\x00")
 RUN = ["--duration", "1.0", "--solver", "piqp"]  # 500 ticks; PIQP: bitwise reproducible across processes
-WALL_SUMMARY = {"tick_us", "stage_us_p50"}
-WALL_SERIES = {"t_kinematics", "t_quality", "t_lp", "t_qp", "tick_s"}
 TIMEOUT = 90.0  # [s] bound of every wait
 N_EPOCH0 = 6  # real observations and commands captured before the reset
 OLDER = 5  # "older tick": this many ticks before the newest seen
@@ -117,31 +112,6 @@ def bad_events() -> list[tuple[str, bytes]]:
 
 
 # ---------------------------------------------------------------------- helpers
-def spec_of(argv):
-    p = argparse.ArgumentParser()
-    add_run_options(p)
-    return build_spec(p.parse_args(argv))
-
-
-def wait_matching(publisher, timeout: float) -> None:
-    deadline = time.monotonic() + timeout
-    while not publisher.matching:
-        if time.monotonic() > deadline:
-            raise AssertionError(f"no subscriber matched {publisher.key} within {timeout} s")
-        time.sleep(0.005)
-
-
-def same(a, b) -> bool:
-    """Equality of JSON-like values with NaN equal to NaN."""
-    if isinstance(a, dict) and isinstance(b, dict):
-        return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
-    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
-        return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
-    if isinstance(a, float) and isinstance(b, float) and np.isnan(a) and np.isnan(b):
-        return True
-    return a == b
-
-
 class Capture:
     """Real observations and commands by (epoch, tick), read from the capture session."""
 
@@ -377,13 +347,5 @@ def test_injected_bad_and_out_of_date_messages_are_dropped_counted_logged_and_ch
 
     # nothing lost: the same run in this process, bit for bit
     series = dict(np.load(out / "timeseries.npz"))
-    ref = run_experiment(spec_of(RUN))
-    for key, value in ref.summary.items():
-        if key in WALL_SUMMARY:
-            continue
-        assert same(summary[key], json.loads(json.dumps(value, default=float))), (key, summary[key], value)
-    for key, value in ref.series.items():
-        if key in WALL_SERIES:
-            continue
-        np.testing.assert_array_equal(series[key], value, err_msg=key)
+    ref = assert_equals_in_process(summary, series, RUN)
     assert len(series["t"]) == len(ref.series["t"]) == 500

@@ -3,22 +3,17 @@ and malformed messages injected meanwhile are dropped and counted, not a crash."
 
 from __future__ import annotations
 
-import argparse
 import json
-import threading
-import time
 
 import numpy as np
 
-from services.cli import build_spec
-from services.options import NetworkOptions, add_run_options
+from services.options import NetworkOptions
 from services.transport import Node
 from stack import codec
 from stack.controller import Diagnostics
-from stack.experiment import run_experiment
 from stack.messages import TorqueCommand
 
-from .conftest import endpoint, free_port
+from .conftest import assert_equals_in_process, endpoint, free_port, wait_matching
 
 RIG = "lockstep-t"
 # grasp ≈ 0.24 s, lift 1 s: APPROACH, HOLD and the lift are covered. PIQP, not the default
@@ -26,16 +21,7 @@ RIG = "lockstep-t"
 # `fingergait run --duration 2` differ from tick 113 on, the first QP, by 1e-11 N), PIQP and
 # the exact solver are.
 RUN = ["--duration", "2.0", "--solver", "piqp"]
-#: Wall-time fields: they may differ between the two runs.
-WALL_SUMMARY = {"tick_us", "stage_us_p50"}
-WALL_SERIES = {"t_kinematics", "t_quality", "t_lp", "t_qp", "tick_s"}
 TIMEOUT = 90.0  # [s] bound of every wait on a child
-
-
-def spec_of(argv):
-    p = argparse.ArgumentParser()
-    add_run_options(p)
-    return build_spec(p.parse_args(argv))
 
 
 def malformed_commands() -> list[bytes]:
@@ -47,27 +33,6 @@ def malformed_commands() -> list[bytes]:
     other_version[4:6] = (codec.VERSION + 1).to_bytes(2, "little")
     wrong_rig = codec.encode_command(TorqueCommand(0, np.zeros(12)), Diagnostics().to_vector(), "other", 0.0)
     return [b"garbage", good[:40], good[:-8], bytes(nan_tau), bytes(other_version), wrong_rig, b"\x00" * 300]
-
-
-def wait_matching(publisher, timeout: float) -> None:
-    """Block until ``publisher`` has a matching subscriber, at most ``timeout`` [s]."""
-    tick = threading.Event()
-    deadline = time.monotonic() + timeout
-    while not publisher.matching:
-        if time.monotonic() > deadline:
-            raise AssertionError(f"no subscriber matched within {timeout} s")
-        tick.wait(0.005)
-
-
-def same(a, b) -> bool:
-    """Equality of JSON-like values with NaN equal to NaN."""
-    if isinstance(a, dict) and isinstance(b, dict):
-        return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
-    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
-        return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
-    if isinstance(a, float) and isinstance(b, float) and np.isnan(a) and np.isnan(b):
-        return True
-    return a == b
 
 
 def test_lockstep_over_zenoh_equals_in_process_and_survives_malformed_messages(spawn, tmp_path):
@@ -115,13 +80,5 @@ def test_lockstep_over_zenoh_equals_in_process_and_survives_malformed_messages(s
     assert "dropping invalid observation message" in ctrl.stderr
 
     # the same experiment in this process
-    ref = run_experiment(spec_of(RUN))
-    for key, value in ref.summary.items():
-        if key in WALL_SUMMARY:
-            continue
-        assert same(summary[key], json.loads(json.dumps(value, default=float))), (key, summary[key], value)
-    for key, value in ref.series.items():
-        if key in WALL_SERIES:
-            continue
-        np.testing.assert_array_equal(series[key], value, err_msg=key)
+    ref = assert_equals_in_process(summary, series, RUN)
     assert len(series["t"]) == len(ref.series["t"]) == 1000

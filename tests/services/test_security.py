@@ -13,7 +13,6 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import shutil
@@ -29,16 +28,14 @@ import numpy as np
 import pytest
 
 from services import security
-from services.cli import build_spec
 from services.cli import main as cli_main
-from services.options import DEFAULT_PORT, NetworkOptions, add_run_options
+from services.options import DEFAULT_PORT, NetworkOptions
 from services.transport import Node, ReceiveTimeout, zenoh_config
 from stack import codec
 from stack.controller import Diagnostics
-from stack.experiment import run_experiment
 from stack.messages import TorqueCommand
 
-from .conftest import endpoint, free_port
+from .conftest import assert_equals_in_process, endpoint, free_port, wait_matching
 
 TIMEOUT = 90.0  # [s] bound of every wait on a child or a peer
 OPENSSL = shutil.which("openssl")
@@ -279,36 +276,8 @@ def test_tls_profile_command_writes_configs_zenoh_config_accepts(pki, tmp_path, 
 # ---------------------------------------------------------------------- end to end
 RIG = "tls-t"
 RUN = ["--duration", "1.0", "--solver", "piqp"]  # grasp ≈ 0.24 s: approach, hold and lift; PIQP: reproducible
-WALL_SUMMARY = {"tick_us", "stage_us_p50"}
-WALL_SERIES = {"t_kinematics", "t_quality", "t_lp", "t_qp", "tick_s"}
 #: What the intruder asks for: a valid command, other torques than the controller's.
 INTRUDER_TAU = np.full(12, 0.05)
-
-
-def spec_of(argv):
-    p = argparse.ArgumentParser()
-    add_run_options(p)
-    return build_spec(p.parse_args(argv))
-
-
-def same(a, b) -> bool:
-    """Equality of JSON-like values with NaN equal to NaN."""
-    if isinstance(a, dict) and isinstance(b, dict):
-        return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
-    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
-        return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
-    if isinstance(a, float) and isinstance(b, float) and np.isnan(a) and np.isnan(b):
-        return True
-    return a == b
-
-
-def wait_matching(publisher, timeout: float) -> None:
-    tick = threading.Event()
-    deadline = time.monotonic() + timeout
-    while not publisher.matching:
-        if time.monotonic() > deadline:
-            raise AssertionError(f"no subscriber matched {publisher.key} within {timeout} s")
-        tick.wait(0.005)
 
 
 def intruder_command(obs_payload: bytes) -> bytes:
@@ -369,14 +338,8 @@ def test_lockstep_over_mutual_tls_equals_a_clean_run_while_an_intruder_sends_com
     assert len(seen) >= 10 and {v["rig"] for v in seen} == {RIG} and {v["source"] for v in seen} == {"plant"}
     assert max(v["tick"] for v in seen) >= n // 2 and all(v["rejected"] == 0 for v in seen)
     # what the plant applied and recorded is the clean in-process run: no intruder command was applied
-    ref = run_experiment(spec_of(RUN))
     series = dict(np.load(out / "timeseries.npz"))
-    for key, value in ref.summary.items():
-        if key not in WALL_SUMMARY:
-            assert same(summary[key], json.loads(json.dumps(value, default=float))), (key, summary[key], value)
-    for key, value in ref.series.items():
-        if key not in WALL_SERIES:
-            np.testing.assert_array_equal(series[key], value, err_msg=key)
+    assert_equals_in_process(summary, series, RUN)
     assert len(series["t"]) == n
 
 
