@@ -61,6 +61,8 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.sweep import _f, _finite, _pct, _write_json
+
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "bench" / "results"
 
@@ -109,18 +111,6 @@ def own_cpu() -> float:
 
 
 # --------------------------------------------------------------------------- small helpers
-def _finite(v):
-    return v if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) else None
-
-
-def _pct(a) -> dict:
-    a = np.asarray(a, dtype=float)
-    a = a[np.isfinite(a)]
-    if a.size == 0:
-        return {"p50": None, "p99": None, "max": None}
-    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
-
-
 def _ports(n: int) -> list[int]:
     from services.demo import free_port
 
@@ -176,7 +166,7 @@ def run_stack(workdir: Path, *, rig: str, duration: float, monitors: int = 0, sa
     from stack import codec
     from stack.codec import CodecError, Kind
 
-    from bench.sweep import SweepSupervisor, write_config
+    from bench.sweep import SweepSupervisor, failure_report, write_config
     from services.options import NetworkOptions
     from services.transport import Node, TransportError
 
@@ -204,14 +194,7 @@ def run_stack(workdir: Path, *, rig: str, duration: float, monitors: int = 0, sa
     mon_procs: list = []
 
     def why(msg: str) -> str:
-        from bench.sweep import _tail
-
-        parts = [msg]
-        for name in ("plant", "controller"):
-            p = sup.children.get(name)
-            state = "not started" if p is None else ("running" if p.poll() is None else f"exit {p.poll()}")
-            parts.append(f"--- {name} ({state}) log tail:\n{_tail(workdir / f'{name}.log')}")
-        return "\n".join(parts)
+        return failure_report(msg, sup, workdir, ("plant", "controller"))
 
     try:
         node = Node(rig, f"load-{os.getpid()}", NetworkOptions(listen=(ep_bench,), connect=(ep_plant, ep_ctrl)))
@@ -628,12 +611,6 @@ def run_soak(base: Path, *, duration: float, sample_s: float, tag: str, log=prin
 
 
 # --------------------------------------------------------------------------- Markdown
-def _f(v, fmt: str = ".1f") -> str:
-    if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return "—"
-    return format(v, fmt)
-
-
 def _every(items: list, step: float) -> list:
     """About every ``step``-th item, and the last one."""
     k = max(1, int(round(step)))
@@ -854,15 +831,6 @@ def markdown(output: dict) -> str:
 
 
 # --------------------------------------------------------------------------- main
-def _write_json(path: Path, output: dict) -> None:
-    from bench.run import _clean
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(_clean(output), indent=1, default=str) + "\n")
-    tmp.replace(path)
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="bench.load", description=__doc__.split("\n")[0])
     p.add_argument("--quick", action="store_true",
@@ -939,7 +907,7 @@ def main(argv=None) -> int:
             if not args.no_monitors:
                 output["monitors"] = run_monitors(base, monitors=n_mon, duration=duration, reps=reps, tag=tag,
                                                   log=log, monitor_rate=args.monitor_rate)
-                _write_json(json_path, output)
+                _write_json(json_path, output, default=str)
             if not args.no_soak:
                 output["soak"] = run_soak(base, duration=soak_s, sample_s=sample_s, tag=tag, log=log)
         output["complete"] = True
@@ -953,7 +921,7 @@ def main(argv=None) -> int:
             shutil.rmtree(base, ignore_errors=True)
     output["wall_s"] = time.monotonic() - t0
     output["load"] = load.summary() if hasattr(load, "after") else None
-    _write_json(json_path, output)
+    _write_json(json_path, output, default=str)
     md_path.write_text(markdown(json.loads(json_path.read_text())))
     failed = sum(r["status"] != "ok" for r in (output["monitors"] or {}).get("runs", [])) + \
         (1 if output["soak"] and output["soak"]["status"] != "ok" else 0)

@@ -292,6 +292,16 @@ class SweepSupervisor:
         self._sup.stop(grace)
 
 
+def failure_report(msg: str, sup: SweepSupervisor, workdir: Path, names) -> str:
+    """``msg`` followed by the state and log tail (``workdir/<name>.log``) of each child."""
+    parts = [msg]
+    for name in names:
+        p = sup.children.get(name)
+        state = "not started" if p is None else ("running" if p.poll() is None else f"exit {p.poll()}")
+        parts.append(f"--- {name} ({state}) log tail:\n{_tail(workdir / f'{name}.log')}")
+    return "\n".join(parts)
+
+
 def _service_argv(role: str, cell: Cell, rig: str, opts: list[str], net: list[str], extra: list[str]) -> list[str]:
     return [sys.executable, "-m", "services.cli", role, "--rig", rig, "--mode", cell.transport, *opts, *net, *extra]
 
@@ -326,12 +336,7 @@ def run_services(cell: Cell, workdir: Path, *, rig: str, cell_timeout: float | N
     error = None
 
     def why(msg: str) -> str:
-        parts = [msg]
-        for name in ("controller", "plant"):
-            p = sup.children.get(name)
-            state = "not started" if p is None else ("running" if p.poll() is None else f"exit {p.poll()}")
-            parts.append(f"--- {name} ({state}) log tail:\n{_tail(workdir / f'{name}.log')}")
-        return "\n".join(parts)
+        return failure_report(msg, sup, workdir, ("controller", "plant"))
 
     try:
         ctrl = sup.start("controller", _service_argv(
@@ -484,12 +489,13 @@ def _progress_line(i: int, n: int, r: dict) -> str:
             f"other CPU {_f(r.get('other_cpu_cores'), '.2f')} ({r['cell_wall_s']:.0f} s)")
 
 
-def _write_json(path: Path, output: dict) -> None:
+def _write_json(path: Path, output: dict, default=None) -> None:
+    """Write ``output`` atomically (tmp file, then rename); ``default`` as in ``json.dumps``."""
     from bench.run import _clean
 
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(_clean(output), indent=1) + "\n")
+    tmp.write_text(json.dumps(_clean(output), indent=1, default=default) + "\n")
     tmp.replace(path)
 
 
