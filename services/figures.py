@@ -19,6 +19,8 @@ import numpy as np
 
 from stack.codec import TRANSPORT_FIELDS
 
+from .late_policy import LatePolicy
+
 
 def percentiles_us(samples_s) -> dict:
     """``{"p50", "p99", "max"}`` of samples given in [s], in [µs] (NaN when empty)."""
@@ -62,8 +64,13 @@ class Rejections:
         return {"total": self.total, **dict(sorted(self.by_reason.items()))}
 
 
+def _from_policy(name: str) -> property:
+    return property(lambda self: getattr(self.policy, name), doc=f"``LatePolicy.{name}`` of this run.")
+
+
 class TransportFigures:
-    """Per-run transport counters and samples of the plant side.
+    """Per-run transport counters and samples of the plant side (the late-command
+    counters are read from the run's :class:`~services.late_policy.LatePolicy`).
 
     Attributes:
         rtt: Round trips observation publish → command arrival [s].
@@ -90,30 +97,33 @@ class TransportFigures:
         resends: Lockstep: observations published again while waiting.
     """
 
-    def __init__(self, mode: str, log: logging.Logger) -> None:
+    def __init__(self, mode: str, log: logging.Logger, policy: LatePolicy) -> None:
         self.mode = mode
+        self.policy = policy
         self.rejected = Rejections(log)
         # per-tick samples as packed float64 (8 B each; a list of floats costs 32 B per
         # sample: 3.7 MB/min of growth in the 10-minute soak)
         self.rtt = array("d")
         self.compute = array("d")
         self.period = array("d")
-        self.late_ticks = 0
-        self.held_ticks = 0
-        self.safe_hold_ticks = 0
-        self.release_ticks = 0
-        self.safe_hold_episodes = 0
-        self.nonfinite_ticks = 0
         self.controller_joins = 0
         self.safe_holds: list[dict] = []
-        self.max_late_streak = 0
-        self.max_command_age = 0
         self.late_arrivals = 0
         self.stale = 0
         self.overruns = 0
         self.resends = 0
         self.slip = 0.0
         self.last_rtt = 0.0
+
+    # the late-command counters are the policy's own (read live, never copied)
+    late_ticks = _from_policy("late_ticks")
+    held_ticks = _from_policy("held_ticks")
+    safe_hold_ticks = _from_policy("safe_hold_ticks")
+    release_ticks = _from_policy("release_ticks")
+    safe_hold_episodes = _from_policy("safe_hold_episodes")
+    nonfinite_ticks = _from_policy("nonfinite_ticks")
+    max_late_streak = _from_policy("max_streak")
+    max_command_age = _from_policy("max_age")
 
     def add_round_trip(self, rtt: float, compute: float) -> None:
         self.last_rtt = rtt

@@ -187,7 +187,7 @@ class PlantService:
     def _start_epoch(self) -> None:
         self.obs = self.plant.reset(self.q0)
         self.rec = Recorder(self.n)
-        self.figures = TransportFigures(self.opt.mode, log)
+        self.figures = TransportFigures(self.opt.mode, log, self.policy)
         self.policy.reset()
         self.late = np.zeros(self.n, bool)
         self.rtt = np.full(self.n, np.nan)
@@ -410,21 +410,12 @@ class PlantService:
         self.rec.record(self.obs, applied.tau, applied.diag)
         obs_tick = self.obs
         self.obs = self.plant.step(TorqueCommand(k, applied.tau))
-        self._count(applied)
         t = time.monotonic()
         if self._t_prev_tick is not None:
             self.figures.period.append(t - self._t_prev_tick)
         self._t_prev_tick = t
         self.pub_tel.put(codec.encode_telemetry(applied.diag, self.figures.telemetry(), self.rig, tick=k,
                                                 sim_time=obs_tick.t, epoch=self.epoch))
-
-    def _count(self, applied) -> None:
-        f, p = self.figures, self.policy
-        f.late_ticks, f.held_ticks, f.safe_hold_ticks = p.late_ticks, p.held_ticks, p.safe_hold_ticks
-        f.release_ticks, f.safe_hold_episodes, f.nonfinite_ticks = (p.release_ticks, p.safe_hold_episodes,
-                                                                    p.nonfinite_ticks)
-        f.max_late_streak = p.max_streak
-        f.max_command_age = p.max_age
 
     def _report(self, k: int, applied: Applied) -> None:
         """Log the transitions of the command state (before tick k is recorded)."""
