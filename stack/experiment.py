@@ -11,6 +11,7 @@ import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -267,28 +268,48 @@ def fault_summary(s: dict, control_dt: float) -> dict:
     }
 
 
-def _own_manipulability_gains(spec: ExperimentSpec, s: dict, gaits: list) -> np.ndarray:
-    """Per completed gait: the change of the breaking finger's own term of Q_h (eq. 1),
-    ``−½ Σ_i ((q_b^i − q̄_b^i)/(q_max^i − q_min^i))²``, from its start to its end.
+class BreakingFingerGains(NamedTuple):
+    """Per completed gait, the change from its start to its end of the parts of Q (eq. 3)
+    that eq. (5)-(8) optimise: Q as a function of the breaking finger's state.
 
-    Eq. (5)-(8) treat Q as a function of the breaking finger's state {q_b, p_b}; the Q
-    recorded at the end of a gait also contains the change of the three holders, which
-    keep turning with the object meanwhile. This isolates the breaking finger's part of
-    Q_h (its part of Q_o cannot be separated from the recorded series)."""
+    Attributes:
+        manipulability: The breaking finger's own term of Q_h (eq. 1),
+            ``−½ Σ_i ((q_b^i − q̄_b^i)/(q_max^i − q_min^i))²`` [dimensionless].
+        quality: ``w1 ΔQ_o + w2 Δ(own term)``: eq. (3) restricted to the breaking finger.
+            Q_o (eq. 2) only depends on the contact points relative to each other, which
+            the three holders keep while they turn rigidly with the object, so its change
+            over a gait is the breaking finger's doing; the holders' own terms of Q_h do
+            change (they turn with the object) and are left out.
+    """
+
+    manipulability: np.ndarray
+    quality: np.ndarray
+
+
+def breaking_finger_gains(spec: ExperimentSpec, s: dict, gaits: list) -> BreakingFingerGains:
+    """The :class:`BreakingFingerGains` of every gait of ``gaits`` (from :func:`_gaits`)
+    that ended normally, from the recorded series ``s`` (``q``, ``breaking``, ``Q_o``).
+
+    The Q recorded at the end of a gait also contains the change of the three holders'
+    manipulability, which keeps changing with the object's rotation; these gains isolate
+    what the breaking finger did (the quantity eq. (5) drives up)."""
     if not gaits:
-        return np.zeros(0)
+        return BreakingFingerGains(np.zeros(0), np.zeros(0))
+    cc = controller_config(spec)
     model = HandModel(plant_config(spec).urdf, armature=spec.armature)
     lo, hi = model.q_min.reshape(4, 3), model.q_max.reshape(4, 3)
     q = s["q"].reshape(-1, 4, 3)
-    out = []
+    manip, qual = [], []
     for b, e, code in gaits:
         finger = int(s["breaking"][min(b + 1, e)])
         if code != GAIT_EVENTS["end"] or finger < 0:
             continue
         r = (q[[b, e], finger] - 0.5 * (lo[finger] + hi[finger])) / (hi[finger] - lo[finger])
         term = -0.5 * (r * r).sum(axis=1)
-        out.append(term[1] - term[0])
-    return np.array(out)
+        d_own = term[1] - term[0]
+        manip.append(d_own)
+        qual.append(cc.quality.w1 * (s["Q_o"][e] - s["Q_o"][b]) + cc.quality.w2 * d_own)
+    return BreakingFingerGains(np.array(manip), np.array(qual))
 
 
 def summarize(spec: ExperimentSpec, s: dict) -> dict:
@@ -298,6 +319,7 @@ def summarize(spec: ExperimentSpec, s: dict) -> dict:
     t = s["t"]
     mode = s["mode"]
     tick_us = s["tick_s"] * 1e6
+    cpu_us = s["tick_cpu_s"] * 1e6
     manip = s["manipulating"]
     if manip.any():
         t_manip0 = float(t[np.argmax(manip)])
@@ -329,7 +351,8 @@ def summarize(spec: ExperimentSpec, s: dict) -> dict:
     gaits = _gaits(s)
     gains = [s["Q"][e] - s["Q"][b] for b, e, code in gaits
              if code == GAIT_EVENTS["end"] and np.isfinite(s["Q"][e]) and np.isfinite(s["Q"][b])]
-    own = _own_manipulability_gains(spec, s, gaits)
+    own = breaking_finger_gains(spec, s, gaits)
+    own_q = own.quality[np.isfinite(own.quality)]
     mode_names = {int(m): m.name.lower() for m in Mode}
     pct = lambda a, q: float(np.percentile(a, q)) if a.size else float("nan")  # noqa: E731
     return {
@@ -355,12 +378,16 @@ def summarize(spec: ExperimentSpec, s: dict) -> dict:
         "qdot_positive_fraction": float((qd > 0).mean()) if qd.size else float("nan"),
         "quality_gain_mean": float(np.mean(gains)) if gains else float("nan"),
         "quality_gain_positive_fraction": float(np.mean(np.array(gains) > 0)) if gains else float("nan"),
-        "own_manipulability_gain_positive_fraction": float(np.mean(own > 0)) if own.size else float("nan"),
+        "own_manipulability_gain_positive_fraction": (float(np.mean(own.manipulability > 0))
+                                                      if own.manipulability.size else float("nan")),
+        "own_quality_gain_mean": float(np.mean(own_q)) if own_q.size else float("nan"),
+        "own_quality_gain_positive_fraction": float(np.mean(own_q > 0)) if own_q.size else float("nan"),
         "lp_failures": int((~s["lp_ok"]).sum()),
         "qp_failures": int((~s["qp_ok"]).sum()),
         "lp_repaired": int(s["lp_repaired"].sum()),
         **fault_summary(s, cc.control_dt),
         "tick_us": {"p50": pct(tick_us, 50), "p99": pct(tick_us, 99), "max": float(tick_us.max())},
+        "tick_cpu_us": {"p50": pct(cpu_us, 50), "p99": pct(cpu_us, 99), "max": float(cpu_us.max())},
         "stage_us_p50": {k: pct(s[f"t_{k}"] * 1e6, 50) for k in ("kinematics", "quality", "lp", "qp")},
         "mass_error": spec.mass_error,
         "disturbance_n": spec.disturbance_n,

@@ -1,0 +1,60 @@
+"""Summary figures of :mod:`stack.experiment` computed from synthetic series, where the
+expected value is known by construction."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from stack.controller import GAIT_EVENTS
+from stack.experiment import ExperimentSpec, _gaits, breaking_finger_gains, plant_config
+from stack.model import HandModel
+
+
+def _series(n: int = 12) -> tuple[dict, np.ndarray, np.ndarray]:
+    model = HandModel(plant_config(ExperimentSpec()).urdf)
+    lo, hi = model.q_min.reshape(4, 3), model.q_max.reshape(4, 3)
+    mid = 0.5 * (lo + hi)
+    q = np.repeat(mid[None], n, axis=0)  # (n, 4, 3), every joint at mid-range
+    s = {"q": q.reshape(n, 12), "breaking": np.full(n, -1), "Q_o": np.full(n, 1e-3),
+         "gait_event": np.zeros(n, int)}
+    return s, lo, hi
+
+
+def _own_term(q_finger, lo, hi):
+    r = (q_finger - 0.5 * (lo + hi)) / (hi - lo)
+    return -0.5 * float(r @ r)
+
+
+def test_breaking_finger_gains_by_construction():
+    s, lo, hi = _series()
+    q = s["q"].reshape(-1, 4, 3)
+    spec = ExperimentSpec()
+    w1, w2 = spec.controller.quality.w1, spec.controller.quality.w2
+    # gait 1 (ticks 1..4, finger 2): from a quarter of its range off mid-range back to mid,
+    # while Q_o drops by 1e-5 and a holder (finger 0) moves away from mid-range
+    q[1, 2] += 0.25 * (hi[2] - lo[2])
+    q[4, 0] += 0.3 * (hi[0] - lo[0])
+    s["breaking"][2:5] = 2
+    s["gait_event"][1], s["gait_event"][4] = GAIT_EVENTS["start"], GAIT_EVENTS["end"]
+    s["Q_o"][4] = 1e-3 - 1e-5
+    # gait 2 (ticks 6..8, finger 1): leaves mid-range, Q_o rises by 2e-4
+    q[8, 1, 0] += 0.1 * (hi[1, 0] - lo[1, 0])
+    s["breaking"][7:9] = 1
+    s["gait_event"][6], s["gait_event"][8] = GAIT_EVENTS["start"], GAIT_EVENTS["end"]
+    s["Q_o"][8] = 1e-3 + 2e-4
+    # gait 3 aborted: not counted
+    s["breaking"][10:11] = 3
+    s["gait_event"][9], s["gait_event"][10] = GAIT_EVENTS["start"], GAIT_EVENTS["abort"]
+    g = breaking_finger_gains(spec, s, _gaits(s))
+    d1 = 0.0 - _own_term(q[1, 2], lo[2], hi[2])
+    d2 = _own_term(q[8, 1], lo[1], hi[1]) - 0.0
+    assert d1 > 0 > d2
+    np.testing.assert_allclose(g.manipulability, [d1, d2], rtol=1e-12)
+    # the holder's move in gait 1 (which the whole-hand Q_h would include) is left out
+    np.testing.assert_allclose(g.quality, [w1 * -1e-5 + w2 * d1, w1 * 2e-4 + w2 * d2], rtol=1e-12)
+
+
+def test_breaking_finger_gains_without_gaits_are_empty():
+    s, _, _ = _series()
+    g = breaking_finger_gains(ExperimentSpec(), s, _gaits(s))
+    assert g.manipulability.shape == (0,) and g.quality.shape == (0,)
