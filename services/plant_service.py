@@ -11,8 +11,8 @@ Modes:
 * **lockstep**: publish observation k, wait (``command_timeout``) for the command of tick
   k, step. Observations are re-published every ``resend_interval`` while waiting (the
   controller answers a repeated tick with its cached command). Deterministic: same
-  summary and series as ``fingergait run`` except wall-time fields (``tick_us``,
-  ``stage_us_p50``, the ``t_*``/``tick_s`` series). When the controller's liveliness
+  summary and series as ``fingergait run`` except timing fields (``tick_us``,
+  ``tick_cpu_us``, ``stage_us_p50``, the ``t_*``/``tick_s``/``tick_cpu_s`` series). When the controller's liveliness
   token disappears the plant does not abort at once: the physics is paused anyway, so
   it keeps re-publishing and waits up to ``command_timeout`` for a (restarted)
   controller to answer (which then joins the running task, see

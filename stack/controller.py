@@ -174,7 +174,9 @@ class Diagnostics:
         forces: Optimised contact forces f* (12,) [N] (force on the object).
         in_contact: Contact flags used (4,).
         desired: Desired object motion this tick (None before manipulation).
-        times: Per-stage compute time [s]: kinematics, quality, lp, qp, total.
+        times: Per-stage compute time [s]: kinematics, quality, lp, qp, total (wall clock),
+            and cpu: the tick's CPU time of the calling thread [s] (``total`` minus the
+            time the OS gave to other work: preemption on a shared machine).
         gait_event: "start" / "end" / "abort" when a gait started/ended this tick.
         faults: Fault flags of this tick, a sum of :data:`FAULT_BITS` values (0: none).
     """
@@ -208,7 +210,7 @@ class Diagnostics:
             GAIT_EVENTS[self.gait_event], d is not None, self.pose_error,
             d.position if d is not None else np.full(3, np.nan), d.yaw if d is not None else np.nan,
             self.forces, self.in_contact, t.get("kinematics", 0.0), t.get("quality", 0.0),
-            t.get("lp", 0.0), t.get("qp", 0.0), t.get("total", 0.0), self.faults,
+            t.get("lp", 0.0), t.get("qp", 0.0), t.get("total", 0.0), t.get("cpu", 0.0), self.faults,
         ]
         return np.hstack([np.asarray(x, dtype=float).ravel() for x in parts])
 
@@ -220,7 +222,7 @@ DIAG_FIELDS: tuple[tuple[str, int], ...] = (
     ("qdot_des", 3), ("lp_ok", 1), ("qp_ok", 1), ("lp_repaired", 1), ("gait_event", 1),
     ("manipulating", 1), ("pose_error", 6), ("des_pos", 3), ("des_yaw", 1), ("forces", 12),
     ("in_contact", 4), ("t_kinematics", 1), ("t_quality", 1), ("t_lp", 1), ("t_qp", 1), ("tick_s", 1),
-    ("faults", 1),
+    ("tick_cpu_s", 1), ("faults", 1),
 )
 DIAG_SIZE = sum(n for _, n in DIAG_FIELDS)
 #: gait_event codes in :data:`DIAG_FIELDS`.
@@ -413,6 +415,7 @@ class DualStageController:
         Never raises on bad data and never returns a non-finite torque (see the module
         doc, "Faults")."""
         t_start = time.perf_counter()
+        c_start = time.thread_time()
         if not _finite_observation(obs):
             self.counters["nonfinite_obs"] += 1
             return self._safe_output(obs, t_start, FAULT_BITS["nonfinite_obs"])
@@ -430,6 +433,7 @@ class DualStageController:
             self._guard(tau, diag)
         self._tau_last = tau.copy()
         diag.times["total"] = time.perf_counter() - t_start
+        diag.times["cpu"] = time.thread_time() - c_start
         return TorqueCommand(obs.tick, tau), diag
 
     def _guard(self, tau: np.ndarray, diag: Diagnostics) -> None:

@@ -126,8 +126,8 @@ def spawn():
 
 # ---------------------------------------------------------------------- run comparisons
 #: Wall-time fields of a summary / series: they may differ between two runs of one experiment.
-WALL_SUMMARY = {"tick_us", "stage_us_p50"}
-WALL_SERIES = {"t_kinematics", "t_quality", "t_lp", "t_qp", "tick_s"}
+WALL_SUMMARY = {"tick_us", "tick_cpu_us", "stage_us_p50"}
+WALL_SERIES = {"t_kinematics", "t_quality", "t_lp", "t_qp", "tick_s", "tick_cpu_s"}
 
 
 def spec_of(argv: list[str]):
