@@ -50,8 +50,65 @@ def _one(args):
     return name, s
 
 
-def _fmt(v, scale=1.0, nd=1):
-    return "—" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v * scale:.{nd}f}"
+def _fmt(v, scale=1.0, nd=1, unit=""):
+    return "—" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v * scale:.{nd}f}{unit}"
+
+
+def _err(s: dict, key: str) -> str:
+    """A max-error cell [mm or mrad]: '—' for a dropped run, whose object may have fallen
+    off the table (the max over the whole run is then meaningless)."""
+    return "— (dropped)" if s["dropped"] else _fmt(s[key], 1e3)
+
+
+def render(meta: dict, results: list, extra: dict) -> str:
+    """The Markdown report of a run of :func:`main`: ``results`` are (row name, summary)
+    pairs of the main table, ``extra`` the same rows with the other solvers."""
+    solvers = meta["solvers"]
+    lines = [
+        f"# Reproduction runs ({meta['duration']:.0f} s each)", "",
+        f"Machine: {meta['machine']}, {meta['cores']} cores, Python {meta['python']}; {meta['jobs']} runs in "
+        f"parallel; {meta['when']}. Tick times are wall clock with the given number of runs sharing the cores "
+        "(CPU-time p99 in brackets: the thread's own CPU time, so preemption is not in it); the controller's "
+        "speed alone is measured in `bench/` (`fingergait bench`, `results/solvers.md`, `results/sweep.md`).",
+        "Command: `.venv/bin/python bench/reproduce.py`. Paper (Sec. 6.3): continuous rotation with gaits, "
+        "< 90° without; max position error 5 mm, max orientation error 0.02 rad; Q̇ > 0 during gaits. "
+        "How far this hand can turn the cylinder without gaits: `results/no_gait_limit.md`.",
+        "'Tracked' rotation: up to the first time after settling that the orientation error exceeds 0.1 rad. "
+        "Errors are maxima after settling (grasp + lift time + 0.5 s) over the whole run. "
+        "ΔQ: Q at the end minus Q at the start of each completed gait (includes the holders' manipulability, which "
+        "keeps changing as they turn with the object); 'ΔQ_b': the part of ΔQ that eq. (5)-(8) optimise, Q as a "
+        "function of the breaking finger's state, w1 ΔQ_o + w2 Δ(its own term of Q_h) "
+        "(`stack.experiment.breaking_finger_gains`).", "",
+        "| run | rotation tracked / final [rad] | dropped | max pos err [mm] | max ori err [mrad] | gaits | Q̇>0 share | "
+        "mean ΔQ per gait | ΔQ>0 share | ΔQ_b>0 share | tick p50 / p99 [µs] (CPU-time p99) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, s in results:
+        lines.append(
+            f"| {name} | {_fmt(s['rotation_tracked_rad'], nd=2)} / {_fmt(s['rotation_rad'], nd=2)} | "
+            f"{'**yes** at ' + _fmt(s['first_lost_s']) + ' s' if s['dropped'] else 'no'} | "
+            f"{_err(s, 'max_position_error_m')} | {_err(s, 'max_orientation_error_rad')} | "
+            f"{s['gait_count']} | {_fmt(s['qdot_positive_fraction'], nd=3)} | "
+            f"{_fmt(s['quality_gain_mean'], 1e4, 2, ' e-4')} | {_fmt(s['quality_gain_positive_fraction'], nd=2)} | "
+            f"{_fmt(s['own_quality_gain_positive_fraction'], nd=2)} | {s['tick_us']['p50']:.0f} / {s['tick_us']['p99']:.0f} "
+            f"({s['tick_cpu_us']['p99']:.0f}) |")
+    lines.append("")
+    if extra:
+        lines += [f"Robustness over solvers (the same row with {', '.join(solvers)}; the closed loop is chaotic, "
+                  "so solver differences of 1e-9–1e-5 N grow into different runs): held = not dropped; "
+                  "'lost' = first time fewer than 3 fingers touched; then the max position error.", "",
+                  "| run | " + " | ".join(solvers) + " |", "|---|" + "---|" * len(solvers)]
+        varied = [(name, s) for name, s in results if f"{name} [{solvers[1]}]" in extra]
+        for name, s in varied:
+            cells = [s] + [extra[f"{name} [{solver}]"] for solver in solvers[1:]]
+            lines.append(f"| {name} | " + " | ".join(
+                "**dropped** at " + _fmt(c['first_lost_s']) + " s" if c["dropped"] else
+                "held" + (f" (lost at {_fmt(c['first_lost_s'])} s, re-grasped)" if c["first_lost_s"] else "")
+                + f", {_fmt(c['max_position_error_m'], 1e3)} mm" for c in cells) + " |")
+        runs = list(extra.values()) + [s for _, s in varied]
+        lines += ["", f"Held in {sum(not c['dropped'] for c in runs)} of {len(runs)} runs "
+                      "(the no-gait baseline and the combined ellipsoid row are expected to drop).", ""]
+    return "\n".join(lines) + "\n"
 
 
 def main() -> int:
@@ -63,58 +120,43 @@ def main() -> int:
     p.add_argument("--solvers", nargs="*", default=["piqp", "proxsuite", "exact"],
                    help="every row without its own solver also runs with these (robustness table); "
                         "the main table shows the first (the default, piqp)")
+    p.add_argument("--render-only", action="store_true",
+                   help="rewrite OUT from the JSON next to it (OUT with .json) without running anything")
     a = p.parse_args()
-    rows = [r for r in ROWS if not a.only or any(o in r[0] for o in a.only)]
-    jobs = [(*r, a.duration) for r in rows]
-    extra_jobs = [(f"{r[0]} [{solver}]", {**r[1], "solver": solver}, r[2], r[3], a.duration)
-                  for r in rows if "solver" not in r[1] for solver in a.solvers[1:]]
-    with mp.Pool(a.jobs) as pool:
-        all_results = pool.map(_one, jobs + extra_jobs)
-    results = all_results[:len(jobs)]
-    extra = dict(all_results[len(jobs):])
-    lines = [
-        f"# Reproduction runs ({a.duration:.0f} s each)", "",
-        f"Machine: {platform.processor() or platform.machine()}, {mp.cpu_count()} cores, Python "
-        f"{platform.python_version()}; {a.jobs} runs in parallel; {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
-        "Command: `.venv/bin/python bench/reproduce.py`. Paper (Sec. 6.3): continuous rotation with gaits, "
-        "< 90° without; max position error 5 mm, max orientation error 0.02 rad; Q̇ > 0 during gaits.",
-        "'Tracked' rotation: up to the first time after settling that the orientation error exceeds 0.1 rad. "
-        "Errors are maxima after settling (grasp + lift time + 0.5 s) over the whole run, including after a drop. "
-        "ΔQ: Q at the end minus Q at the start of each completed gait (includes the holders, which keep turning "
-        "with the object); 'own Q_h term ↑': share of gaits in which the breaking finger's own term of Q_h (eq. 1) "
-        "increased.", "",
-        "| run | rotation tracked / final [rad] | dropped | max pos err [mm] | max ori err [mrad] | gaits | Q̇>0 share | "
-        "mean ΔQ per gait | ΔQ>0 share | own Q_h term ↑ share | tick p50/p99 [µs] |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for name, s in results:
-        lines.append(
-            f"| {name} | {_fmt(s['rotation_tracked_rad'], nd=2)} / {_fmt(s['rotation_rad'], nd=2)} | "
-            f"{'**yes** at ' + _fmt(s['first_lost_s']) + ' s' if s['dropped'] else 'no'} | "
-            f"{_fmt(s['max_position_error_m'], 1e3)} | {_fmt(s['max_orientation_error_rad'], 1e3)} | "
-            f"{s['gait_count']} | {_fmt(s['qdot_positive_fraction'], nd=3)} | "
-            f"{_fmt(s['quality_gain_mean'], 1e4, 2)}e-4 | {_fmt(s['quality_gain_positive_fraction'], nd=2)} | "
-            f"{_fmt(s['own_manipulability_gain_positive_fraction'], nd=2)} | {s['tick_us']['p50']:.0f} / {s['tick_us']['p99']:.0f} |")
-    lines.append("")
-    if extra:
-        lines += [f"Robustness over solvers (the same row with {', '.join(a.solvers)}; the closed loop is chaotic, "
-                  "so solver differences of 1e-9–1e-5 N grow into different runs): held = not dropped; "
-                  "'lost' = first time fewer than 3 fingers touched.", "",
-                  "| run | " + " | ".join(a.solvers) + " |", "|---|" + "---|" * len(a.solvers)]
-        varied = [(name, s) for name, s in results if f"{name} [{a.solvers[1]}]" in extra]
-        for name, s in varied:
-            cells = [s] + [extra[f"{name} [{solver}]"] for solver in a.solvers[1:]]
-            lines.append(f"| {name} | " + " | ".join(
-                ("**dropped** at " + _fmt(c['first_lost_s']) + " s" if c["dropped"] else
-                 "held" + (f" (lost at {_fmt(c['first_lost_s'])} s, re-grasped)" if c["first_lost_s"] else ""))
-                + f", {_fmt(c['max_position_error_m'], 1e3)} mm" for c in cells) + " |")
-        runs = list(extra.values()) + [s for _, s in varied]
-        lines += ["", f"Held in {sum(not c['dropped'] for c in runs)} of {len(runs)} runs "
-                      "(the no-gait baseline and the combined ellipsoid row are expected to drop).", ""]
+    out_json = a.out.with_suffix(".json")
+    if a.render_only:
+        if not out_json.is_file():
+            raise SystemExit(f"--render-only: {out_json} does not exist (run without --render-only first)")
+        data = json.loads(out_json.read_text())
+        if "_meta" not in data:
+            raise SystemExit(f"--render-only: {out_json} has no '_meta' entry (written by an older reproduce.py)")
+        meta = data.pop("_meta")
+        names = meta["rows"]
+        missing = [n for n in names if n not in data]
+        if missing:
+            raise SystemExit(f"--render-only: {out_json} lacks the rows {missing}")
+        results = [(n, data[n]) for n in names]
+        extra = {k: v for k, v in data.items() if k not in names}
+    else:
+        if len(a.solvers) < 1:
+            p.error("--solvers needs at least one name")
+        rows = [r for r in ROWS if not a.only or any(o in r[0] for o in a.only)]
+        jobs = [(*r, a.duration) for r in rows]
+        extra_jobs = [(f"{r[0]} [{solver}]", {**r[1], "solver": solver}, r[2], r[3], a.duration)
+                      for r in rows if "solver" not in r[1] for solver in a.solvers[1:]]
+        with mp.Pool(a.jobs) as pool:
+            all_results = pool.map(_one, jobs + extra_jobs)
+        results = all_results[:len(jobs)]
+        extra = dict(all_results[len(jobs):])
+        meta = {"duration": a.duration, "jobs": a.jobs, "solvers": a.solvers, "rows": [n for n, _ in results],
+                "machine": platform.processor() or platform.machine(), "cores": mp.cpu_count(),
+                "python": platform.python_version(), "when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+        a.out.parent.mkdir(parents=True, exist_ok=True)
+        out_json.write_text(json.dumps({"_meta": meta, **dict(all_results)}, indent=1, default=float) + "\n")
+    text = render(meta, results, extra)
     a.out.parent.mkdir(parents=True, exist_ok=True)
-    a.out.write_text("\n".join(lines) + "\n")
-    a.out.with_suffix(".json").write_text(json.dumps(dict(all_results), indent=1, default=float) + "\n")
-    print("\n".join(lines))
+    a.out.write_text(text)
+    print(text)
     return 0
 
 

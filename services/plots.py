@@ -402,10 +402,17 @@ def plot_tick_time(summary: dict, s: dict, path: Path) -> Path:
     plt = _plt()
     us = s["tick_s"] * 1e6
     us = us[np.isfinite(us) & (us > 0)]
+    cpu = s["tick_cpu_s"] * 1e6 if "tick_cpu_s" in s else np.zeros(0)
+    cpu = cpu[np.isfinite(cpu) & (cpu > 0)]
     fig, ax = plt.subplots(figsize=(8, 4))
     if us.size:
-        bins = np.geomspace(us.min(), us.max() * 1.001, 80)
-        ax.hist(us, bins=bins, color="tab:blue", alpha=0.8)
+        both = np.concatenate([us, cpu])
+        bins = np.geomspace(both.min(), both.max() * 1.001, 80)
+        ax.hist(us, bins=bins, color="tab:blue", alpha=0.8, label="wall clock")
+        if cpu.size:
+            ax.hist(cpu, bins=bins, histtype="step", color="tab:orange", lw=1.2,
+                    label=f"CPU time of the thread (p99 {np.percentile(cpu, 99):.0f} µs)")
+            ax.legend(loc="lower left", fontsize=8)
         ax.set_xscale("log")
         ax.set_yscale("log")
         p50, p99 = np.percentile(us, [50, 99])
