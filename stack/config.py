@@ -201,7 +201,18 @@ class GaitConfig:
         f_des: Desired normal force of the sliding finger in eq. 9 [N].
         min_duration: Q̇ < δ ends a gait only after this long (the σ ramp starts from
             rest, so Q̇ is below δ on the first ticks by construction) [s].
-        max_duration: A gait is ended after this long in any case [s].
+        max_duration: A gait is ended after this long in any case, at the first tick the
+            breaking finger touches the surface [s].
+        reacquire_after: Ours, not in the paper: when the breaking finger has been off
+            the surface this long [s], it stops following the LP (whose Q̇ is then that
+            of an imagined contact) and moves back toward the object: toward its axis as
+            seen by vision (horizontal direction from the observed object position to the
+            fingertip) at ``reacquire_speed``, pressing along it with eq. (9)'s force
+            term, until it touches again. Eq. (9)'s force term alone brings it back after
+            the short jumps of Sec. 4.2 (≤ 22 ms off the surface in the 40 s cylinder and
+            ellipsoid runs, so this never fires there), not after a push that moved the
+            object away from it by centimetres.
+        reacquire_speed: Fingertip speed toward the object while re-acquiring [m/s].
         termination: Which Q̇ is compared with δ: ``"achievable"`` (ours): the
             best Q̇ over (8b)+(8c) without the rate bound (8d), i.e. the quality can no
             longer be improved along the surface (a stationary point of Q, cf. the
@@ -220,6 +231,8 @@ class GaitConfig:
     f_des: float = spec_field(0.3, POSITIVE)
     min_duration: float = spec_field(0.2, NON_NEGATIVE)
     max_duration: float = spec_field(3.0, POSITIVE)
+    reacquire_after: float = spec_field(0.1, POSITIVE)
+    reacquire_speed: float = spec_field(0.02, POSITIVE)
     termination: str = spec_field("planned", ("achievable", "planned"))
 
     def __post_init__(self) -> None:

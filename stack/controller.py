@@ -61,6 +61,12 @@ non-finite torque.
   quaternion): the observation's tick is answered like a non-finite one [math_faults].
 - A computed torque beyond a joint's effort limit (URDF ``effort``, 2 N·m): saturated
   to ±limit [torque_clips]. The output is always finite and within the limits.
+- The breaking finger off the surface for ``gait.reacquire_after`` (e.g. the object was
+  pushed away from it): its LP would keep optimising the quality of an imagined contact,
+  so instead it moves back toward the object's axis (seen by vision) at
+  ``gait.reacquire_speed`` and presses along that direction with eq. (9)'s force term
+  until it touches again; the gait then ends as usual [reacquire_ticks]. Ours, not in
+  the paper (see :class:`stack.config.GaitConfig`).
 """
 
 from __future__ import annotations
@@ -237,6 +243,7 @@ FAULT_BITS = {
     "nonfinite_guard": 32,  # non-finite computed torque replaced
     "torque_clip": 64,  # computed torque beyond the joint effort limit: saturated
     "kinematics_fault": 128,  # a finger's contact Jacobian is non-finite: finger not used
+    "reacquire": 256,  # the breaking finger is off the surface too long: back toward the object
 }
 
 
@@ -333,7 +340,7 @@ class DualStageController:
             "lost_episodes": 0, "regrasps": 0, "lost_ticks": 0, "last_lost_s": 0.0,
             "lp_fail_aborts": 0, "fallback_holds": 0, "fallback_hold_ticks": 0,
             "nonfinite_obs": 0, "math_faults": 0, "nonfinite_guards": 0, "torque_clips": 0,
-            "kinematics_faults": 0,
+            "kinematics_faults": 0, "reacquire_ticks": 0,
         }
         #: Message of the last math fault ("" if none).
         self.last_fault = ""
@@ -341,6 +348,7 @@ class DualStageController:
         self.fallback_hold = False
         self._lp_fail_run = 0
         self._qp_fail_run = 0
+        self._off_since: float | None = None
         self.f_solved = np.zeros(12)
         self._f_squeeze = 0.0
         self._tau_last = np.zeros(12)
@@ -390,6 +398,30 @@ class DualStageController:
         return _Contacts(points, normals, jac, in_contact, force)
 
     # ---------------------------------------------------------------- helpers
+    def _reacquire(self, obs: Observation, kin: HandKinematics, c: _Contacts, b: int, qdot_b: np.ndarray,
+                   tau: np.ndarray, diag: Diagnostics) -> None:
+        """Move the breaking finger ``b``, off the surface for ``gait.reacquire_after``,
+        back toward the object (see :class:`stack.config.GaitConfig`): the normal estimate
+        becomes the horizontal direction from the observed object position to the
+        fingertip, q̇_des the damped least-squares joint velocity of a fingertip velocity
+        ``−reacquire_speed·n`` clipped into (8b), and eq. (9) presses along ``−n``."""
+        g = self.config.gait
+        d = kin.tip_positions[b] - obs.object_pos
+        d[2] = 0.0
+        norm = math.sqrt(d.dot(d))
+        if norm > 1e-9:  # else (tip on the axis): keep the last normal
+            self.last_normals[b] = d / norm
+            c.normals[b] = self.last_normals[b]
+        J = kin.tip_jacobians[b]
+        v = -g.reacquire_speed * c.normals[b]
+        qdot_des = np.clip(J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(3), v), g.qdot_min, g.qdot_max)
+        self.qdot_des_prev = qdot_des
+        diag.qdot_des = qdot_des
+        diag.faults |= FAULT_BITS["reacquire"]
+        self.counters["reacquire_ticks"] += 1
+        sl = slice(3 * b, 3 * b + 3)
+        tau[sl] += self._press(b, c, qdot_b, qdot_des)
+
     def _press(self, k: int, c: _Contacts, qdot: np.ndarray, qdot_des: np.ndarray) -> np.ndarray:
         """Eq. (9) torque for finger k (without gravity); NaN (3,) if its data is invalid
         (e.g. a NaN Jacobian): the output guard then keeps the finger's previous torque."""
@@ -527,6 +559,7 @@ class DualStageController:
                 self.qdot_des_prev = np.zeros(3)
                 self._gait_q_start = gq.Q
                 self._lp_fail_run = 0
+                self._off_since = None
                 self.counters["gaits"] += 1
                 diag.gait_event = "start"
         elif self.mode == Mode.GAIT:
@@ -538,12 +571,22 @@ class DualStageController:
         times["quality"] = time.perf_counter() - t_q0
 
         # ---- gait planner for the breaking finger (Sec. 4.2, eq. 6-9)
+        reacquire = False
         if self.mode == Mode.GAIT:
             b = self.breaking
             sl = slice(3 * b, 3 * b + 3)
             t_lp0 = time.perf_counter()
-            p_static = np.delete(c.points, b, axis=0)
             g = cfg.gait
+            if c.in_contact[b]:
+                self._off_since = None
+            elif self._off_since is None:
+                self._off_since = obs.t
+            reacquire = self._off_since is not None and obs.t - self._off_since >= g.reacquire_after
+        if reacquire:  # off the surface too long: back toward the object, no LP (ours)
+            self._reacquire(obs, kin, c, b, qdot[b], tau, diag)
+            times["lp"] = time.perf_counter() - t_lp0
+        elif self.mode == Mode.GAIT:
+            p_static = np.delete(c.points, b, axis=0)
             a = c.jacobians[b].T @ c.normals[b]
             try:
                 coef = quality.quality_rate_coefficients(

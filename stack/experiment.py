@@ -246,7 +246,9 @@ def fault_summary(s: dict, control_dt: float) -> dict:
     - ``nonfinite_obs``, ``math_faults``, ``nonfinite_guards``: ticks answered with the
       last finite command (non-finite observation, invalid data in the math), ticks
       whose torque had non-finite entries replaced and ticks whose torque was saturated
-      to the joint effort limits.
+      to the joint effort limits;
+    - ``reacquire_ticks``: ticks in which the breaking finger, off the surface for too long,
+      moved back toward the object instead of following the LP.
     """
     mode = s["mode"]
     lost = mode == int(Mode.LOST)
@@ -265,6 +267,7 @@ def fault_summary(s: dict, control_dt: float) -> dict:
         "nonfinite_guards": int(((faults & FAULT_BITS["nonfinite_guard"]) != 0).sum()),
         "torque_clips": int(((faults & FAULT_BITS["torque_clip"]) != 0).sum()),
         "kinematics_faults": int(((faults & FAULT_BITS["kinematics_fault"]) != 0).sum()),
+        "reacquire_ticks": int(((faults & FAULT_BITS["reacquire"]) != 0).sum()),
     }
 
 

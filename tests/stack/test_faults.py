@@ -424,9 +424,53 @@ def test_fault_summary_counts_episodes():
     L, H, G = int(Mode.LOST), int(Mode.HOLD), int(Mode.GAIT)
     mode = np.array([0, H, H, L, L, H, G, L, L, L])
     hold = FAULT_BITS["fallback_hold"]
-    faults = np.array([0, hold, hold, 0, FAULT_BITS["nonfinite_obs"], hold, 0, FAULT_BITS["torque_clip"], 0,
+    faults = np.array([0, hold, hold, 0, FAULT_BITS["nonfinite_obs"], hold, FAULT_BITS["reacquire"],
+                       FAULT_BITS["torque_clip"], 0,
                        FAULT_BITS["nonfinite_guard"] | FAULT_BITS["math_fault"]])
     s = fault_summary({"mode": mode, "faults": faults}, 0.002)
     assert s == {"lost_episodes": 2, "regrasps": 1, "lost_s_max": pytest.approx(0.006), "fallback_holds": 2,
                  "fallback_hold_s": pytest.approx(0.006), "nonfinite_obs": 1, "math_faults": 1,
-                 "nonfinite_guards": 1, "torque_clips": 1, "kinematics_faults": 0}
+                 "nonfinite_guards": 1, "torque_clips": 1, "kinematics_faults": 0, "reacquire_ticks": 1}
+
+
+def test_breaking_finger_pulled_far_off_reacquires_the_surface():
+    """1 N radially on the gaiting fingertip for 0.2 s: it is off the surface for longer
+    than gait.reacquire_after, stops following the LP, moves back toward the object's
+    axis (fingertip velocity −reacquire_speed·n, n from the observed object position),
+    touches again and ends the gait normally; the grasp holds meanwhile."""
+    loop = Loop("piqp")
+    g = loop.ctrl.config.gait
+    t_gait = _to_gait(loop)
+    z0 = loop.obs.object_pos[2]
+    loop.run(t_gait + 0.3)
+    b = loop.ctrl.breaking
+    t0 = _pull(loop, [b], 1.0, 0.2)
+    seen = []
+    step = loop.ctrl.step
+
+    def recording_step(obs):  # what the controller commands on the re-acquire ticks
+        cmd, d = step(obs)
+        if d.faults & FAULT_BITS["reacquire"]:
+            seen.append((obs, d.qdot_des.copy()))
+        return cmd, d
+
+    loop.ctrl.step = recording_step
+    loop.run(t0 + 3.0)
+    c = loop.ctrl.counters
+    assert c["reacquire_ticks"] == len(seen) > 0
+    assert seen[0][0].t - t0 >= g.reacquire_after - EPS
+    for obs, qdot_des in seen:  # the fingertip velocity asked for points at the object's axis
+        kin = loop.ctrl.model.kinematics(obs.q)
+        n = kin.tip_positions[b] - obs.object_pos
+        n[2] = 0.0
+        n /= np.linalg.norm(n)
+        v = kin.tip_jacobians[b] @ qdot_des
+        assert v @ -n == pytest.approx(g.reacquire_speed, rel=0.05)
+        assert np.linalg.norm(v - (v @ n) * n) < 0.05 * g.reacquire_speed
+    assert not seen[-1][0].tactile.in_contact[b]
+    # it touched again and the gait ended normally, after the last re-acquire tick
+    assert [k for _, k in loop.events][:2] == ["start", "end"]
+    assert loop.ctrl.gait_log[0]["kind"] == "end" and loop.ctrl.gait_log[0]["end"] > seen[-1][0].t
+    assert c["gait_aborts"] == 0 and c["lost_episodes"] == 0
+    loop.assert_output_safe()
+    _held(loop, t0, z0)
