@@ -106,8 +106,10 @@ def render(meta: dict, results: list, extra: dict) -> str:
                 "held" + (f" (lost at {_fmt(c['first_lost_s'])} s, re-grasped)" if c["first_lost_s"] else "")
                 + f", {_fmt(c['max_position_error_m'], 1e3)} mm" for c in cells) + " |")
         runs = list(extra.values()) + [s for _, s in varied]
-        lines += ["", f"Held in {sum(not c['dropped'] for c in runs)} of {len(runs)} runs "
-                      "(the no-gait baseline and the combined ellipsoid row are expected to drop).", ""]
+        dropped = sorted([n for n, c in extra.items() if c["dropped"]]
+                         + [f"{n} [{solvers[0]}]" for n, c in varied if c["dropped"]])
+        lines += ["", f"Held in {len(runs) - len(dropped)} of {len(runs)} runs"
+                  + (f"; dropped: {', '.join(dropped)}." if dropped else "."), ""]
     return "\n".join(lines) + "\n"
 
 

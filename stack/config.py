@@ -203,16 +203,21 @@ class GaitConfig:
             rest, so Q̇ is below δ on the first ticks by construction) [s].
         max_duration: A gait is ended after this long in any case, at the first tick the
             breaking finger touches the surface [s].
-        reacquire_after: Ours, not in the paper: when the breaking finger has been off
-            the surface this long [s], it stops following the LP (whose Q̇ is then that
-            of an imagined contact) and moves back toward the object: toward its axis as
-            seen by vision (horizontal direction from the observed object position to the
-            fingertip) at ``reacquire_speed``, pressing along it with eq. (9)'s force
-            term, until it touches again. Eq. (9)'s force term alone brings it back after
-            the short jumps of Sec. 4.2 (≤ 22 ms off the surface in the 40 s cylinder and
-            ellipsoid runs, so this never fires there), not after a push that moved the
-            object away from it by centimetres.
-        reacquire_speed: Fingertip speed toward the object while re-acquiring [m/s].
+        reacquire_after: Ours, not in the paper: a finger off the surface this long [s]
+            (the breaking finger, or one that should hold) moves back onto the object:
+            toward where its fingertip last touched it, carried along with the object's
+            pose as vision sees it, ``reacquire_depth`` deeper along that contact's normal,
+            at ``reacquire_speed``, pressing along the normal with eq. (9)'s force term,
+            until it touches again (a breaking finger stops following the LP, whose Q̇ is
+            then that of an imagined contact). Eq. (9)'s force term alone, along the last
+            sensed normal, brings a finger back after the short jumps of Sec. 4.2 (≤ 22 ms
+            off the surface in the 40 s cylinder and ellipsoid runs, so this never fires
+            there), not after a push that moved the object away by centimetres.
+        reacquire_speed: Fingertip speed while re-acquiring [m/s]. Measured on the
+            ellipsoid row with mass error and push of ``bench/reproduce.py``: 0.02 m/s held
+            it with every solver; 0.05 m/s, or distance / 0.5 s where faster, dropped it at
+            28–32 s with piqp and exact (why, not investigated).
+        reacquire_depth: How far inside the last contact the re-acquiring fingertip aims [m].
         termination: Which Q̇ is compared with δ: ``"achievable"`` (ours): the
             best Q̇ over (8b)+(8c) without the rate bound (8d), i.e. the quality can no
             longer be improved along the surface (a stationary point of Q, cf. the
@@ -233,6 +238,7 @@ class GaitConfig:
     max_duration: float = spec_field(3.0, POSITIVE)
     reacquire_after: float = spec_field(0.1, POSITIVE)
     reacquire_speed: float = spec_field(0.02, POSITIVE)
+    reacquire_depth: float = spec_field(0.005, POSITIVE)
     termination: str = spec_field("planned", ("achievable", "planned"))
 
     def __post_init__(self) -> None:

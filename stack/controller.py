@@ -17,8 +17,9 @@ Gait state machine (explicit, see :class:`Mode`)::
     LOST --≥ 3 in contact--> HOLD (re-grasped)                                      [regrasps]
 
 A finger out of contact while not gaiting is driven back onto the surface along its
-last sensed normal by the force part of eq. (9) (with q̇_des = 0). In LOST the force QP
-still runs over the fingers left in contact.
+last sensed normal by the force part of eq. (9) (with q̇_des = 0); off the surface for
+``gait.reacquire_after`` it re-acquires it (see "Faults"). In LOST the force QP still
+runs over the fingers left in contact.
 
 Faults (issue #8). Each is handled by the fallback below and counted in
 :attr:`DualStageController.counters` (name in brackets); the flags of the tick are in
@@ -61,12 +62,13 @@ non-finite torque.
   quaternion): the observation's tick is answered like a non-finite one [math_faults].
 - A computed torque beyond a joint's effort limit (URDF ``effort``, 2 N·m): saturated
   to ±limit [torque_clips]. The output is always finite and within the limits.
-- The breaking finger off the surface for ``gait.reacquire_after`` (e.g. the object was
-  pushed away from it): its LP would keep optimising the quality of an imagined contact,
-  so instead it moves back toward the object's axis (seen by vision) at
-  ``gait.reacquire_speed`` and presses along that direction with eq. (9)'s force term
-  until it touches again; the gait then ends as usual [reacquire_ticks]. Ours, not in
-  the paper (see :class:`stack.config.GaitConfig`).
+- A finger off the surface for ``gait.reacquire_after`` (e.g. the object was pushed
+  away from it): pressing along its last sensed normal may never find the surface again,
+  and a breaking finger's LP would keep optimising the quality of an imagined contact.
+  Instead it moves at ``gait.reacquire_speed`` toward where its fingertip last touched,
+  carried along with the object's pose (vision), and presses along that contact's
+  normal with eq. (9)'s force term until it touches again; a gait then ends as usual
+  [reacquire_ticks]. Ours, not in the paper (see :class:`stack.config.GaitConfig`).
 """
 
 from __future__ import annotations
@@ -348,7 +350,12 @@ class DualStageController:
         self.fallback_hold = False
         self._lp_fail_run = 0
         self._qp_fail_run = 0
-        self._off_since: float | None = None
+        #: Per finger, the time it left the surface [s] (NaN: in contact).
+        self._off_since = np.full(4, np.nan)
+        #: Per finger, its fingertip centre and the outward normal at its last contact, in
+        #: the object's frame (vision) (4, 3) [m], (4, 3) (NaN: never touched).
+        self._anchor = np.full((4, 3), np.nan)
+        self._anchor_n = np.full((4, 3), np.nan)
         self.f_solved = np.zeros(12)
         self._f_squeeze = 0.0
         self._tau_last = np.zeros(12)
@@ -398,29 +405,41 @@ class DualStageController:
         return _Contacts(points, normals, jac, in_contact, force)
 
     # ---------------------------------------------------------------- helpers
-    def _reacquire(self, obs: Observation, kin: HandKinematics, c: _Contacts, b: int, qdot_b: np.ndarray,
-                   tau: np.ndarray, diag: Diagnostics) -> None:
-        """Move the breaking finger ``b``, off the surface for ``gait.reacquire_after``,
-        back toward the object (see :class:`stack.config.GaitConfig`): the normal estimate
-        becomes the horizontal direction from the observed object position to the
-        fingertip, q̇_des the damped least-squares joint velocity of a fingertip velocity
-        ``−reacquire_speed·n`` clipped into (8b), and eq. (9) presses along ``−n``."""
+    def _reacquire(self, obs: Observation, kin: HandKinematics, c: _Contacts, R: np.ndarray, b: int,
+                   qdot_b: np.ndarray, tau: np.ndarray, diag: Diagnostics) -> np.ndarray:
+        """Move finger ``b``, off the surface for ``gait.reacquire_after``, back onto the
+        object (see :class:`stack.config.GaitConfig`): toward where its fingertip last
+        touched, carried along with the object's observed pose ``R``, ``obs.object_pos``
+        and ``reacquire_depth`` deeper along the normal it had there; never touched:
+        horizontally toward the object's axis. q̇_des is the damped least-squares joint
+        velocity of a fingertip velocity of ``reacquire_speed`` in that direction,
+        clipped into (8b); eq. (9) presses along that contact's normal. Adds the finger's
+        torque to ``tau`` and returns q̇_des (3,) [rad/s]."""
         g = self.config.gait
-        d = kin.tip_positions[b] - obs.object_pos
-        d[2] = 0.0
-        norm = math.sqrt(d.dot(d))
-        if norm > 1e-9:  # else (tip on the axis): keep the last normal
-            self.last_normals[b] = d / norm
-            c.normals[b] = self.last_normals[b]
+        tip = kin.tip_positions[b]
+        if not math.isnan(self._anchor[b, 0]):
+            n = R @ self._anchor_n[b]
+            e = obs.object_pos + R @ self._anchor[b] - g.reacquire_depth * n - tip
+        else:
+            e = obs.object_pos - tip
+            e[2] = 0.0
+            n = -e
+        dist = math.sqrt(e.dot(e))
+        nn = math.sqrt(n.dot(n))
+        if not (dist > 1e-9 and nn > 1e-9):  # degenerate (tip on the target): keep the last normal
+            n = c.normals[b]
+            e, dist, nn = -n, 1.0, 1.0
+        self.last_normals[b] = n / nn
+        c.normals[b] = self.last_normals[b]
         J = kin.tip_jacobians[b]
-        v = -g.reacquire_speed * c.normals[b]
+        v = (g.reacquire_speed / dist) * e
         qdot_des = np.clip(J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(3), v), g.qdot_min, g.qdot_max)
-        self.qdot_des_prev = qdot_des
-        diag.qdot_des = qdot_des
-        diag.faults |= FAULT_BITS["reacquire"]
-        self.counters["reacquire_ticks"] += 1
+        if not diag.faults & FAULT_BITS["reacquire"]:
+            diag.faults |= FAULT_BITS["reacquire"]
+            self.counters["reacquire_ticks"] += 1
         sl = slice(3 * b, 3 * b + 3)
         tau[sl] += self._press(b, c, qdot_b, qdot_des)
+        return qdot_des
 
     def _press(self, k: int, c: _Contacts, qdot: np.ndarray, qdot_des: np.ndarray) -> np.ndarray:
         """Eq. (9) torque for finger k (without gravity); NaN (3,) if its data is invalid
@@ -523,6 +542,19 @@ class DualStageController:
                 diag.mode = self.mode
                 return tau
 
+        # ---- where each finger touches the object, in the object's frame (vision), and how
+        # long each finger has been off the surface (re-acquire, see GaitConfig)
+        R = quat_to_matrix(*obs.object_quat)
+        touch = c.in_contact[:, None]
+        np.copyto(self._anchor, (kin.tip_positions - obs.object_pos) @ R, where=touch)  # Rᵀ(p − x_o)
+        np.copyto(self._anchor_n, c.normals @ R, where=touch)
+        off = self._off_since
+        off[c.in_contact] = np.nan
+        off[~c.in_contact & np.isnan(off)] = obs.t
+        far = obs.t - off >= cfg.gait.reacquire_after - 1e-9  # NaN (in contact): False
+        if broken is not None:
+            far &= ~broken
+
         # ---- mode transitions on contact loss (and on a persistent QP failure)
         if self.mode == Mode.GAIT:
             holders = [k for k in range(4) if k != self.breaking]
@@ -559,7 +591,6 @@ class DualStageController:
                 self.qdot_des_prev = np.zeros(3)
                 self._gait_q_start = gq.Q
                 self._lp_fail_run = 0
-                self._off_since = None
                 self.counters["gaits"] += 1
                 diag.gait_event = "start"
         elif self.mode == Mode.GAIT:
@@ -577,13 +608,11 @@ class DualStageController:
             sl = slice(3 * b, 3 * b + 3)
             t_lp0 = time.perf_counter()
             g = cfg.gait
-            if c.in_contact[b]:
-                self._off_since = None
-            elif self._off_since is None:
-                self._off_since = obs.t
-            reacquire = self._off_since is not None and obs.t - self._off_since >= g.reacquire_after
+            reacquire = far[b]
         if reacquire:  # off the surface too long: back toward the object, no LP (ours)
-            self._reacquire(obs, kin, c, b, qdot[b], tau, diag)
+            qdot_des = self._reacquire(obs, kin, c, R, b, qdot[b], tau, diag)
+            self.qdot_des_prev = qdot_des
+            diag.qdot_des = qdot_des
             times["lp"] = time.perf_counter() - t_lp0
         elif self.mode == Mode.GAIT:
             p_static = np.delete(c.points, b, axis=0)
@@ -642,7 +671,6 @@ class DualStageController:
         des = self.trajectory(obs.t - self.t_manip0)
         diag.desired = des
         self._desired_last = des
-        R = quat_to_matrix(*obs.object_quat)
         e = np.concatenate([obs.object_pos - des.position, forces.rotation_error(R, des.rotation, check=False)])
         e_dot = np.concatenate([obs.object_linvel - des.velocity, obs.object_angvel - des.angular_velocity])
         diag.pose_error = e
@@ -695,7 +723,11 @@ class DualStageController:
             sl = slice(3 * k, 3 * k + 3)
             if active[k]:
                 tau[sl] += c.jacobians[k].T @ f_star[sl]  # τ = J_hᵀ f* + N(q)
-            elif not (self.mode == Mode.GAIT and k == self.breaking):
+            elif self.mode == Mode.GAIT and k == self.breaking:
+                continue
+            elif far[k]:
+                self._reacquire(obs, kin, c, R, k, qdot[k], tau, diag)
+            else:
                 tau[sl] += self._press(k, c, qdot[k], np.zeros(3))
 
         if broken is not None:  # limp: gravity only (it is out of the QP, so it must not push)

@@ -433,11 +433,43 @@ def test_fault_summary_counts_episodes():
                  "nonfinite_guards": 1, "torque_clips": 1, "kinematics_faults": 0, "reacquire_ticks": 1}
 
 
+#: A holder thrown off by 4 N for 0.3 s touches again within this [s] (measured 3.3 s;
+#: without re-acquiring, pressing along its last sensed normal, 4.12 s).
+REACQUIRE_S = 3.8
+
+
+def _recording(loop: Loop, seen: list):
+    """Wrap the controller's step to keep (observation, diagnostics) of re-acquire ticks."""
+    step = loop.ctrl.step
+
+    def recording_step(obs):
+        cmd, d = step(obs)
+        if d.faults & FAULT_BITS["reacquire"]:
+            seen.append((obs, d))
+        return cmd, d
+
+    loop.ctrl.step = recording_step
+
+
+def _check_reacquire_velocity(loop: Loop, seen: list, k: int) -> None:
+    """The fingertip velocity asked for has the re-acquire speed (unless (8b) clips it)
+    and heads toward the object (horizontally toward its axis, where it last touched)."""
+    g = loop.ctrl.config.gait
+    for obs, d in seen:
+        kin = loop.ctrl.model.kinematics(obs.q)
+        qd = d.qdot_des
+        to_axis = obs.object_pos - kin.tip_positions[k]
+        to_axis[2] = 0.0
+        v = kin.tip_jacobians[k] @ qd
+        if np.abs(qd).max() < g.qdot_max - 1e-9:
+            assert np.linalg.norm(v) == pytest.approx(g.reacquire_speed, rel=0.02)
+        assert v @ to_axis > 0
+
+
 def test_breaking_finger_pulled_far_off_reacquires_the_surface():
     """1 N radially on the gaiting fingertip for 0.2 s: it is off the surface for longer
-    than gait.reacquire_after, stops following the LP, moves back toward the object's
-    axis (fingertip velocity −reacquire_speed·n, n from the observed object position),
-    touches again and ends the gait normally; the grasp holds meanwhile."""
+    than gait.reacquire_after, stops following the LP, moves back toward where it last
+    touched the object, touches again and ends the gait normally; the grasp holds."""
     loop = Loop("piqp")
     g = loop.ctrl.config.gait
     t_gait = _to_gait(loop)
@@ -445,32 +477,43 @@ def test_breaking_finger_pulled_far_off_reacquires_the_surface():
     loop.run(t_gait + 0.3)
     b = loop.ctrl.breaking
     t0 = _pull(loop, [b], 1.0, 0.2)
-    seen = []
-    step = loop.ctrl.step
-
-    def recording_step(obs):  # what the controller commands on the re-acquire ticks
-        cmd, d = step(obs)
-        if d.faults & FAULT_BITS["reacquire"]:
-            seen.append((obs, d.qdot_des.copy()))
-        return cmd, d
-
-    loop.ctrl.step = recording_step
+    seen: list = []
+    _recording(loop, seen)
     loop.run(t0 + 3.0)
     c = loop.ctrl.counters
     assert c["reacquire_ticks"] == len(seen) > 0
     assert seen[0][0].t - t0 >= g.reacquire_after - EPS
-    for obs, qdot_des in seen:  # the fingertip velocity asked for points at the object's axis
-        kin = loop.ctrl.model.kinematics(obs.q)
-        n = kin.tip_positions[b] - obs.object_pos
-        n[2] = 0.0
-        n /= np.linalg.norm(n)
-        v = kin.tip_jacobians[b] @ qdot_des
-        assert v @ -n == pytest.approx(g.reacquire_speed, rel=0.05)
-        assert np.linalg.norm(v - (v @ n) * n) < 0.05 * g.reacquire_speed
-    assert not seen[-1][0].tactile.in_contact[b]
+    assert all(not obs.tactile.in_contact[b] for obs, _ in seen)
+    _check_reacquire_velocity(loop, seen, b)
     # it touched again and the gait ended normally, after the last re-acquire tick
     assert [k for _, k in loop.events][:2] == ["start", "end"]
     assert loop.ctrl.gait_log[0]["kind"] == "end" and loop.ctrl.gait_log[0]["end"] > seen[-1][0].t
     assert c["gait_aborts"] == 0 and c["lost_episodes"] == 0
+    loop.assert_output_safe()
+    _held(loop, t0, z0)
+
+
+def test_holder_thrown_off_in_hold_reacquires_the_surface():
+    """4 N radially on a holding fingertip for 0.3 s while all four hold (t = 3 s) throws
+    it ≈ 0.1 m off; after gait.reacquire_after it heads back to where it touched the
+    object and touches again; the other three keep the object meanwhile."""
+    loop = Loop("piqp")
+    g = loop.ctrl.config.gait
+    loop.run(3.0)
+    assert loop.ctrl.mode == Mode.HOLD
+    z0 = loop.obs.object_pos[2]
+    t0 = _pull(loop, [0], 4.0, 0.3)
+    seen: list = []
+    _recording(loop, seen)
+    loop.run(t0 + 4.5)
+    assert loop.ctrl.counters["reacquire_ticks"] == len(seen) > 0
+    assert seen[0][0].t - t0 >= g.reacquire_after - EPS
+    # (a holder's q̇_des is not in the diagnostics: its outcome is checked here, the
+    # commanded velocity on the breaking finger above, through the same code)
+    lg = loop.log()
+    w = lg["t"] >= t0 + 0.3 - EPS
+    back = lg["t"][w][lg["n_contact"][w] == 4]
+    assert back.size and back[0] - t0 < REACQUIRE_S
+    assert loop.ctrl.counters["lost_episodes"] == 0
     loop.assert_output_safe()
     _held(loop, t0, z0)
