@@ -94,22 +94,30 @@ def _ik_finger(model: HandModel, q: np.ndarray, k: int, target: np.ndarray, iter
     return float(np.linalg.norm(target - model.kinematics(q).tip_positions[k]))
 
 
-def _link_distances(plant: Plant, spec: ExperimentSpec, q: np.ndarray, phi: float) -> np.ndarray:
-    """Smallest distance (4,) [m] between each finger's proximal/distal geoms and the
-    object placed at the lifted pose turned by ``phi`` [rad]."""
+def _link_geoms(plant: Plant) -> list[list[int]]:
+    """Per finger, the ids of its proximal/distal geoms in the scene."""
+    m = plant.model
+    out = []
+    for f in FINGERS:
+        geoms = [g for g in range(m.ngeom) if m.body(m.geom_bodyid[g]).name in (f"{f}_proximal", f"{f}_distal")]
+        if not geoms:
+            raise ValueError(f"scene has no proximal/distal geoms for finger {f}")
+        out.append(geoms)
+    return out
+
+
+def _link_distances(plant: Plant, links: list[list[int]], spec: ExperimentSpec, q: np.ndarray,
+                    phi: float) -> np.ndarray:
+    """Smallest distance (4,) [m] between each finger's geoms ``links`` (from
+    :func:`_link_geoms`) and the object placed at the lifted pose turned by ``phi`` [rad]."""
     m, d = plant.model, plant.data
     d.qpos[plant.qpos_adr] = q
     p = plant.obj_qpos
     d.qpos[p:p + 3] = (*spec.object.xy, spec.object.half_height + spec.controller.task.lift)
     d.qpos[p + 3:p + 7] = (math.cos(phi / 2), 0.0, 0.0, math.sin(phi / 2))
     mujoco.mj_kinematics(m, d)
-    out = np.empty(4)
-    for k, f in enumerate(FINGERS):
-        geoms = [g for g in range(m.ngeom) if m.body(m.geom_bodyid[g]).name in (f"{f}_proximal", f"{f}_distal")]
-        if not geoms:
-            raise ValueError(f"scene has no proximal/distal geoms for finger {f}")
-        out[k] = min(mujoco.mj_geomDistance(m, d, g, plant.object_geom, 0.1, None) for g in geoms)
-    return out
+    return np.array([min(mujoco.mj_geomDistance(m, d, g, plant.object_geom, 0.1, None) for g in geoms)
+                     for geoms in links])
 
 
 def sweep(spec: ExperimentSpec | None = None, step_deg: float = 0.5, max_deg: float = 180.0) -> NoGaitLimit:
@@ -120,6 +128,7 @@ def sweep(spec: ExperimentSpec | None = None, step_deg: float = 0.5, max_deg: fl
         raise ValueError(f"need 0 < step_deg <= max_deg, got {step_deg}, {max_deg}")
     model = HandModel(plant_config(spec).urdf)
     plant = Plant(plant_config(spec))
+    links = _link_geoms(plant)
     phi = np.radians(np.arange(0.0, max_deg + 1e-9, step_deg))
     n = len(phi)
     targets = np.stack([grasp_targets(spec, a) for a in phi])
@@ -147,7 +156,7 @@ def sweep(spec: ExperimentSpec | None = None, step_deg: float = 0.5, max_deg: fl
                 q[sl] = trial[sl]
         q_all[i] = q
         q_all[i].reshape(4, 3)[~alive] = np.nan
-        dist[i] = _link_distances(plant, spec, q, a)
+        dist[i] = _link_distances(plant, links, spec, q, a)
         dist[i, ~alive] = np.nan
         if not alive.any():
             break

@@ -126,6 +126,7 @@ def main() -> int:
                    help="rewrite OUT from the JSON next to it (OUT with .json) without running anything")
     a = p.parse_args()
     out_json = a.out.with_suffix(".json")
+    a.out.parent.mkdir(parents=True, exist_ok=True)
     if a.render_only:
         if not out_json.is_file():
             raise SystemExit(f"--render-only: {out_json} does not exist (run without --render-only first)")
@@ -153,10 +154,8 @@ def main() -> int:
         meta = {"duration": a.duration, "jobs": a.jobs, "solvers": a.solvers, "rows": [n for n, _ in results],
                 "machine": platform.processor() or platform.machine(), "cores": mp.cpu_count(),
                 "python": platform.python_version(), "when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
-        a.out.parent.mkdir(parents=True, exist_ok=True)
         out_json.write_text(json.dumps({"_meta": meta, **dict(all_results)}, indent=1, default=float) + "\n")
     text = render(meta, results, extra)
-    a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(text)
     print(text)
     return 0

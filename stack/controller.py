@@ -245,7 +245,7 @@ FAULT_BITS = {
     "nonfinite_guard": 32,  # non-finite computed torque replaced
     "torque_clip": 64,  # computed torque beyond the joint effort limit: saturated
     "kinematics_fault": 128,  # a finger's contact Jacobian is non-finite: finger not used
-    "reacquire": 256,  # the breaking finger is off the surface too long: back toward the object
+    "reacquire": 256,  # a finger off the surface too long: back to where it last touched
 }
 
 
@@ -602,14 +602,12 @@ class DualStageController:
         times["quality"] = time.perf_counter() - t_q0
 
         # ---- gait planner for the breaking finger (Sec. 4.2, eq. 6-9)
-        reacquire = False
         if self.mode == Mode.GAIT:
             b = self.breaking
             sl = slice(3 * b, 3 * b + 3)
             t_lp0 = time.perf_counter()
             g = cfg.gait
-            reacquire = far[b]
-        if reacquire:  # off the surface too long: back toward the object, no LP (ours)
+        if self.mode == Mode.GAIT and far[b]:  # off the surface too long: no LP (ours)
             qdot_des = self._reacquire(obs, kin, c, R, b, qdot[b], tau, diag)
             self.qdot_des_prev = qdot_des
             diag.qdot_des = qdot_des

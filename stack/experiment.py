@@ -15,6 +15,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from . import quality
 from .config import (INDEX, NON_NEGATIVE, POSITIVE, ConfigError, ControllerConfig, Range, check_fields,
                      config_from_dict, spec_field)
 from .controller import DIAG_FIELDS, DIAG_SIZE, FAULT_BITS, GAIT_EVENTS, DualStageController, Mode, quat_to_matrix
@@ -247,8 +248,8 @@ def fault_summary(s: dict, control_dt: float) -> dict:
       last finite command (non-finite observation, invalid data in the math), ticks
       whose torque had non-finite entries replaced and ticks whose torque was saturated
       to the joint effort limits;
-    - ``reacquire_ticks``: ticks in which the breaking finger, off the surface for too long,
-      moved back toward the object instead of following the LP.
+    - ``reacquire_ticks``: ticks in which a finger off the surface for too long moved
+      back toward where it last touched the object.
     """
     mode = s["mode"]
     lost = mode == int(Mode.LOST)
@@ -307,9 +308,9 @@ def breaking_finger_gains(spec: ExperimentSpec, s: dict, gaits: list) -> Breakin
         finger = int(s["breaking"][min(b + 1, e)])
         if code != GAIT_EVENTS["end"] or finger < 0:
             continue
-        r = (q[[b, e], finger] - 0.5 * (lo[finger] + hi[finger])) / (hi[finger] - lo[finger])
-        term = -0.5 * (r * r).sum(axis=1)
-        d_own = term[1] - term[0]
+        # eq. (1)'s term of this finger: ½ of the finger manipulability (which has no ½)
+        own = [0.5 * quality.finger_manipulability(q[i, finger], lo[finger], hi[finger]) for i in (b, e)]
+        d_own = own[1] - own[0]
         manip.append(d_own)
         qual.append(cc.quality.w1 * (s["Q_o"][e] - s["Q_o"][b]) + cc.quality.w2 * d_own)
     return BreakingFingerGains(np.array(manip), np.array(qual))
