@@ -34,6 +34,16 @@ def _vector(name: str, value, n: int | None = None, allow_inf: bool = False) -> 
     return arr
 
 
+def _box_violation(x: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> float:
+    """``max(0, max_i(lb_i − x_i), max_i(x_i − ub_i))`` (NaN if x has a NaN): one
+    elementwise maximum and one reduction (``np.max(..., initial=0)`` twice costs 3×
+    as much on the per-tick path)."""
+    if x.shape[0] == 0:
+        return 0.0
+    worst = float(np.maximum(lb - x, x - ub).max())
+    return worst if not worst < 0.0 else 0.0
+
+
 @dataclass(frozen=True)
 class LinearProgram:
     """``min cᵀx  s.t.  lb ≤ x ≤ ub,  a_eqᵀ x = b_eq`` (one equality row).
@@ -87,8 +97,7 @@ class LinearProgram:
     def violation(self, x: np.ndarray) -> float:
         """Largest constraint violation of ``x`` (box and equality) [same units as x]."""
         x = np.asarray(x, dtype=float)
-        box = max(float(np.max(self.lb - x, initial=0.0)), float(np.max(x - self.ub, initial=0.0)))
-        return max(box, abs(float(self.a_eq @ x) - self.b_eq))
+        return max(_box_violation(x, self.lb, self.ub), abs(float(self.a_eq @ x) - self.b_eq))
 
     def is_feasible(self, tol: float = 0.0) -> bool:
         """Whether the plane ``a_eqᵀx = b_eq`` meets the box (interval arithmetic)."""
@@ -160,8 +169,7 @@ class BoxQP:
 
     def violation(self, x: np.ndarray) -> float:
         """Largest bound violation of ``x``."""
-        x = np.asarray(x, dtype=float)
-        return max(float((self.lb - x).max(initial=0.0)), float((x - self.ub).max(initial=0.0)))
+        return _box_violation(np.asarray(x, dtype=float), self.lb, self.ub)
 
 
 @dataclass(frozen=True)
