@@ -138,6 +138,7 @@ def summarize(runs: list[Replay]) -> dict:
     """Figures of the repeats of one backend (see the module doc)."""
     manip = runs[0].mode >= Mode.HOLD
     per_run = [_stats_us(r.total[manip]) for r in runs]
+    per_run_cpu = [_stats_us(r.cpu[manip]) for r in runs]
     best = np.min([r.total for r in runs], axis=0)
     best_cpu = np.min([r.cpu for r in runs], axis=0)
     best_stages = np.min([r.stages for r in runs], axis=0)
@@ -157,6 +158,7 @@ def summarize(runs: list[Replay]) -> dict:
                           "min": float(min(s[key] for s in per_run)),
                           "max": float(max(s[key] for s in per_run))}
                     for key in ("p50", "p99", "max")},
+        "per_run_cpu_p99_median": float(np.median([c["p99"] for c in per_run_cpu])),
         "min_over_repeats": _stats_us(best[manip]),
         "min_over_repeats_cpu": _stats_us(best_cpu[manip]),
         "hold_min_over_repeats": _stats_us(best[hold]),
@@ -237,9 +239,10 @@ def markdown(report: dict) -> str:
         f"{meta['max_tau_difference_replay_vs_recording']} N·m). "
         "Manipulation ticks only (after the grasp). See `bench/tick_replay.py` for the definitions.",
         "",
-        "| backend | per run p50 µs | per run p99 µs (range) | per run max µs | min over repeats p50 / p99 / max µs "
+        "| backend | per run p50 µs | per run p99 µs (range) | per run p99 CPU µs | per run max µs "
+        "| min over repeats p50 / p99 / max µs "
         "| hold p50 / p99 µs | gait p50 / p99 µs | stages p50 µs (kin / quality / lp / qp) | max Δτ between repeats |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for s in solvers:
         r = report[s]
@@ -247,14 +250,15 @@ def markdown(report: dict) -> str:
                             r["gait_min_over_repeats"], r["stage_p50_min_over_repeats_us"])
         out.append(
             f"| {s} | {_us(pr['p50']['median'])} | {_us(pr['p99']['median'])} ({_us(pr['p99']['min'])}–"
-            f"{_us(pr['p99']['max'])}) | {_us(pr['max']['median'])} | {_us(mo['p50'])} / {_us(mo['p99'])} / "
+            f"{_us(pr['p99']['max'])}) | {_us(r['per_run_cpu_p99_median'])} | {_us(pr['max']['median'])} | {_us(mo['p50'])} / {_us(mo['p99'])} / "
             f"{_us(mo['max'])} | {_us(h['p50'])} / {_us(h['p99'])} | {_us(g['p50'])} / {_us(g['p99'])} | "
             f"{_us(st['kinematics'])} / {_us(st['quality'])} / {_us(st['lp'])} / {_us(st['qp'])} | "
             f"{r['max_tau_difference_between_repeats']:.1e} N·m |")
     out += [
         "",
         "Per run: over the manipulation ticks of one replay (median and range over the repeats): what a "
-        "run's `tick_us` reports. Min over repeats: each tick's shortest time over the repeats, then the "
+        "run's `tick_us` reports; CPU: the same from the thread's CPU time (`time.thread_time`, without the "
+        "time the OS gave to other threads). Min over repeats: each tick's shortest time over the repeats, then the "
         "percentiles over ticks: the cost of the controller's work with most of the machine's noise removed. "
         "Their difference at p99 is the share of a run's tail that comes from the machine, not from the ticks.",
         "",
