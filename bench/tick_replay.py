@@ -18,12 +18,20 @@ interleaved (the order of the backends rotates every repeat), and reports per ba
 - **determinism**: the largest |Δτ| between the repeats of one backend (the controller
   is a function of its observation stream; 0 means bit-identical output).
 
+``--idle-gaps 0,0.0015`` replays each backend also with the thread asleep for 1.5 ms
+before every tick (untimed), as the controller service waits between two observations
+(lockstep: the plant's step and two zenoh hops; realtime: the rest of the period). On
+this VM a tick after an idle gap takes 1.6–1.8× as long for the same work: what an idle
+vCPU costs on waking (caches, branch predictors), not the controller's work. This is why
+the ``fingergait demo`` controller process reports slower ticks than ``fingergait run``.
+
 The controller of a replay closes no loop: it sees the recorded observations whatever
 it commands, so the modes of the other backends may drift from the recording (their
 solutions differ in the last digits); the stream is identical for all of them.
 
 Run: ``.venv/bin/python -m bench.tick_replay`` (writes ``bench/results/tick_replay.{md,json}``;
-``--duration 20 --repeats 5`` by default, about 3 min).
+``--duration 20 --repeats 5`` by default, about 2 min; the committed results:
+``--repeats 3 --idle-gaps 0,0.0015``, about 5 min).
 """
 
 from __future__ import annotations
@@ -108,14 +116,18 @@ class Replay:
     tau: np.ndarray
 
 
-def replay(stream: list[Observation], spec: ExperimentSpec, solver: str) -> Replay:
-    """Feed ``stream`` to a fresh controller of ``spec`` with backend ``solver``."""
+def replay(stream: list[Observation], spec: ExperimentSpec, solver: str, idle_gap: float = 0.0) -> Replay:
+    """Feed ``stream`` to a fresh controller of ``spec`` with backend ``solver``; with
+    ``idle_gap`` > 0 the thread sleeps that long [s] before every tick (untimed), as a
+    service process idles between two observations."""
     cfg = config_from_dict({"solver": solver}, base=controller_config(spec))
     ctrl = DualStageController(cfg, HandModel(armature=spec.armature))
     n = len(stream)
     total, cpu, mode = np.empty(n), np.empty(n), np.empty(n, int)
     stages, tau = np.empty((n, len(STAGES))), np.empty((n, 12))
     for i, obs in enumerate(stream):
+        if idle_gap > 0:
+            time.sleep(idle_gap)  # not a synchronisation: the idle time between two observations
         cmd, diag = ctrl.step(obs)
         t = diag.times
         total[i], cpu[i], mode[i] = t["total"], t.get("cpu", np.nan), diag.mode
@@ -170,39 +182,47 @@ def summarize(runs: list[Replay]) -> dict:
     }
 
 
-def run(duration: float, repeats: int, solvers: list[str], record_solver: str) -> dict:
-    """Record once, replay ``repeats`` × ``solvers`` interleaved; the report as a dict."""
+def run(duration: float, repeats: int, solvers: list[str], record_solver: str,
+        idle_gaps: tuple[float, ...] = (0.0,)) -> dict:
+    """Record once, replay ``repeats`` × ``solvers`` × ``idle_gaps`` interleaved; the
+    report as a dict (``rows``: one per backend and idle gap)."""
     unknown = [s for s in [*solvers, record_solver] if s not in BACKEND_NAMES]
     if unknown:
         raise ValueError(f"unknown solver(s) {unknown}; valid: {', '.join(BACKEND_NAMES)}")
+    if not solvers:
+        raise ValueError("no solver to replay")
     if repeats < 1:
         raise ValueError(f"repeats must be >= 1, got {repeats}")
+    if not idle_gaps or not all(0.0 <= g <= 0.1 for g in idle_gaps):
+        raise ValueError(f"idle gaps must be in [0, 0.1] s, got {list(idle_gaps)}")
     spec = ExperimentSpec(duration=duration, controller=config_from_dict({"solver": record_solver}))
     t0 = time.monotonic()
     rec = record(spec)
-    stream, rec_summary = rec.stream, rec.summary
-    runs: dict[str, list[Replay]] = {s: [] for s in solvers}
+    cells = [(s, g) for g in idle_gaps for s in solvers]
+    runs: dict[tuple[str, float], list[Replay]] = {c: [] for c in cells}
     load = []
     for k in range(repeats):
-        for j in range(len(solvers)):
-            s = solvers[(j + k) % len(solvers)]
-            runs[s].append(replay(stream, spec, s))
+        for j in range(len(cells)):
+            cell = cells[(j + k) % len(cells)]
+            runs[cell].append(replay(rec.stream, spec, *cell))
             load.append(os.getloadavg()[0])
+    first = runs.get((record_solver, idle_gaps[0]))
     return {
         "_meta": {
             "command": " ".join(["python -m bench.tick_replay", *sys.argv[1:]]),
             "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
             "cpu": _cpu_model(), "cores": os.cpu_count(), "python": platform.python_version(),
             "duration_s": duration, "repeats": repeats, "record_solver": record_solver,
-            "recorded_run": {k: rec_summary.get(k) for k in ("rotation_rad", "gait_count", "dropped", "tick_us")},
+            "idle_gaps_s": list(idle_gaps),
+            "recorded_run": {k: rec.summary.get(k) for k in ("rotation_rad", "gait_count", "dropped", "tick_us")},
             "load_1min": {"min": min(load), "max": max(load), "mean": float(np.mean(load))},
             "wall_s": time.monotonic() - t0,
             # the controller is a function of its observation stream: a replay with the
             # recording's backend commands what the closed loop commanded (0: bit for bit)
             "max_tau_difference_replay_vs_recording": (
-                float(np.abs(runs[record_solver][0].tau - rec.tau).max()) if record_solver in runs else None),
+                float(np.abs(first[0].tau - rec.tau).max()) if first is not None else None),
         },
-        **{s: summarize(r) for s, r in runs.items()},
+        "rows": [{"backend": s, "idle_gap_s": g, **summarize(runs[(s, g)])} for s, g in cells],
     }
 
 
@@ -223,7 +243,6 @@ def _us(x: float) -> str:
 def markdown(report: dict) -> str:
     """The report as a Markdown page."""
     meta = report["_meta"]
-    solvers = [k for k in report if not k.startswith("_")]
     rr = meta["recorded_run"]
     out = [
         "# Controller compute per tick on one recorded stream (replay)",
@@ -239,17 +258,16 @@ def markdown(report: dict) -> str:
         f"{meta['max_tau_difference_replay_vs_recording']} N·m). "
         "Manipulation ticks only (after the grasp). See `bench/tick_replay.py` for the definitions.",
         "",
-        "| backend | per run p50 µs | per run p99 µs (range) | per run p99 CPU µs | per run max µs "
+        "| backend | idle gap ms | per run p50 µs | per run p99 µs (range) | per run p99 CPU µs | per run max µs "
         "| min over repeats p50 / p99 / max µs "
         "| hold p50 / p99 µs | gait p50 / p99 µs | stages p50 µs (kin / quality / lp / qp) | max Δτ between repeats |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for s in solvers:
-        r = report[s]
+    for r in report["rows"]:
         pr, mo, h, g, st = (r["per_run"], r["min_over_repeats"], r["hold_min_over_repeats"],
                             r["gait_min_over_repeats"], r["stage_p50_min_over_repeats_us"])
         out.append(
-            f"| {s} | {_us(pr['p50']['median'])} | {_us(pr['p99']['median'])} ({_us(pr['p99']['min'])}–"
+            f"| {r['backend']} | {r['idle_gap_s'] * 1e3:g} | {_us(pr['p50']['median'])} | {_us(pr['p99']['median'])} ({_us(pr['p99']['min'])}–"
             f"{_us(pr['p99']['max'])}) | {_us(r['per_run_cpu_p99_median'])} | {_us(pr['max']['median'])} | {_us(mo['p50'])} / {_us(mo['p99'])} / "
             f"{_us(mo['max'])} | {_us(h['p50'])} / {_us(h['p99'])} | {_us(g['p50'])} / {_us(g['p99'])} | "
             f"{_us(st['kinematics'])} / {_us(st['quality'])} / {_us(st['lp'])} / {_us(st['qp'])} | "
@@ -260,7 +278,9 @@ def markdown(report: dict) -> str:
         "run's `tick_us` reports; CPU: the same from the thread's CPU time (`time.thread_time`, without the "
         "time the OS gave to other threads). Min over repeats: each tick's shortest time over the repeats, then the "
         "percentiles over ticks: the cost of the controller's work with most of the machine's noise removed. "
-        "Their difference at p99 is the share of a run's tail that comes from the machine, not from the ticks.",
+        "Their difference at p99 is the share of a run's tail that comes from the machine, not from the ticks. "
+        "Idle gap: the thread sleeps that long before every tick (untimed), as the controller service idles "
+        "between two observations; ticks after an idle gap are slower on this VM although they do the same work.",
         "",
     ]
     return "\n".join(out)
@@ -272,12 +292,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeats", type=int, default=5, help="replays per backend")
     p.add_argument("--solvers", default=",".join(BACKEND_NAMES), help="comma-separated backends")
     p.add_argument("--record-solver", default="piqp", help="backend of the recorded run")
+    p.add_argument("--idle-gaps", default="0", help="comma-separated sleeps before every tick [s], e.g. 0,0.0015")
     p.add_argument("--out", type=Path, default=RESULTS, help="folder of tick_replay.{md,json}")
     args = p.parse_args(argv)
     if not args.duration > 0:
         p.error(f"--duration must be > 0, got {args.duration}")
     try:
-        report = run(args.duration, args.repeats, [s for s in args.solvers.split(",") if s], args.record_solver)
+        gaps = tuple(float(g) for g in args.idle_gaps.split(",") if g)
+    except ValueError:
+        p.error(f"--idle-gaps must be comma-separated numbers [s], got {args.idle_gaps!r}")
+    try:
+        report = run(args.duration, args.repeats, [s for s in args.solvers.split(",") if s], args.record_solver,
+                     gaps)
     except ValueError as exc:
         p.error(str(exc))
     args.out.mkdir(parents=True, exist_ok=True)

@@ -46,19 +46,32 @@ def test_summary_min_over_repeats_is_a_lower_envelope(recording):
     assert s["min_over_repeats"]["p50"] == pytest.approx(float(np.median(best)))
 
 
+def test_an_idle_gap_changes_the_timing_not_the_commands(recording):
+    spec = ExperimentSpec(duration=DURATION)
+    r = tr.replay(recording.stream[:300], spec, "piqp", idle_gap=0.001)
+    np.testing.assert_array_equal(r.tau, recording.tau[:300])
+
+
 def test_main_writes_the_report(tmp_path):
-    assert tr.main(["--duration", "1.2", "--repeats", "1", "--solvers", "exact,piqp", "--out", str(tmp_path)]) == 0
+    argv = ["--duration", "1.2", "--repeats", "1", "--solvers", "exact,piqp", "--idle-gaps", "0,0.0005",
+            "--out", str(tmp_path)]
+    assert tr.main(argv) == 0
     report = json.loads((tmp_path / "tick_replay.json").read_text())
-    assert set(report) == {"_meta", "exact", "piqp"}
+    assert set(report) == {"_meta", "rows"}
+    cells = [(r["backend"], r["idle_gap_s"]) for r in report["rows"]]
+    assert cells == [("exact", 0.0), ("piqp", 0.0), ("exact", 0.0005), ("piqp", 0.0005)]
     assert report["_meta"]["max_tau_difference_replay_vs_recording"] == 0.0
     md = (tmp_path / "tick_replay.md").read_text()
-    assert "| exact |" in md and "| piqp |" in md
+    assert "| exact | 0 |" in md and "| piqp | 0.5 |" in md
 
 
 @pytest.mark.parametrize("argv, message", [
     (["--solvers", "piqp,cvxopt"], "unknown solver(s) ['cvxopt']; valid: exact, proxsuite, piqp"),
     (["--repeats", "0"], "repeats must be >= 1"),
     (["--duration", "-1"], "--duration must be > 0"),
+    (["--idle-gaps", "0,fast"], "--idle-gaps must be comma-separated numbers [s], got '0,fast'"),
+    (["--idle-gaps", "0.5"], "idle gaps must be in [0, 0.1] s, got [0.5]"),
+    (["--solvers", ","], "no solver to replay"),
 ])
 def test_bad_arguments_are_refused_with_the_reason(argv, message, capsys):
     with pytest.raises(SystemExit) as exc:
