@@ -218,6 +218,17 @@ class GaitConfig:
             it with every solver; 0.05 m/s, or distance / 0.5 s where faster, dropped it at
             28–32 s with piqp and exact (why, not investigated).
         reacquire_depth: How far inside the last contact the re-acquiring fingertip aims [m].
+        start_torque_fraction: Ours, not in the paper: a gait starts only if, on its first
+            tick, the force QP (eq. 12) without the breaking finger gives every holding
+            joint |τ| ≤ this fraction of its effort limit (URDF, 2 N·m); otherwise the
+            gait is not started (fault bit ``gait_deferred``) and that finger may not
+            start one for ``start_retry_after`` (another may, the next tick). Measured on
+            the ellipsoid with mass error and push (``reacquire_speed = 0.05``, piqp):
+            18 gaits started at 0.43–0.72 N·m and held; two started at 1.40 and 1.42 N·m
+            (holder forces 15–16 N, four times the grasp's), saturated at 2 N·m within
+            70 ms, and the second one dropped the object (yaw error 0.11 rad in 0.2 s).
+        start_retry_after: How long a finger whose gait was not started may not start
+            one [s].
         termination: Which Q̇ is compared with δ: ``"achievable"`` (ours): the
             best Q̇ over (8b)+(8c) without the rate bound (8d), i.e. the quality can no
             longer be improved along the surface (a stationary point of Q, cf. the
@@ -239,6 +250,8 @@ class GaitConfig:
     reacquire_after: float = spec_field(0.1, POSITIVE)
     reacquire_speed: float = spec_field(0.02, POSITIVE)
     reacquire_depth: float = spec_field(0.005, POSITIVE)
+    start_torque_fraction: float = spec_field(0.5, Range(0.0, 1.0, hi_closed=True))
+    start_retry_after: float = spec_field(0.2, NON_NEGATIVE)
     termination: str = spec_field("planned", ("achievable", "planned"))
 
     def __post_init__(self) -> None:

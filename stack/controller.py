@@ -11,6 +11,9 @@ Gait state machine (explicit, see :class:`Mode`)::
     APPROACH --all 4 fingers press for settle_time--> HOLD
     APPROACH --joining a running task (join()), >= 3 fingers in contact--> HOLD (resumed)
     HOLD --Q < δ_Q, all 4 in contact, gaits on, held ≥ min_hold_time--> GAIT(k)
+    GAIT(k), its first tick --the holders' force QP needs a joint torque > start_torque_fraction
+        of its effort limit--> HOLD (not started, k may not start one for start_retry_after;
+        ours, see GaitConfig)                                                    [gait_deferrals]
     GAIT(k) --Q̇* < δ after min_duration, or max_duration, and k in contact--> HOLD
     GAIT(k) --a holding finger loses contact--> HOLD (gait aborted, k presses back)
     HOLD/GAIT --fewer than 3 fingers in contact--> LOST (all fingers press back)   [lost_episodes]
@@ -246,6 +249,7 @@ FAULT_BITS = {
     "torque_clip": 64,  # computed torque beyond the joint effort limit: saturated
     "kinematics_fault": 128,  # a finger's contact Jacobian is non-finite: finger not used
     "reacquire": 256,  # a finger off the surface too long: back to where it last touched
+    "gait_deferred": 512,  # a gait's holders would need too much torque: not started
 }
 
 
@@ -342,7 +346,7 @@ class DualStageController:
             "lost_episodes": 0, "regrasps": 0, "lost_ticks": 0, "last_lost_s": 0.0,
             "lp_fail_aborts": 0, "fallback_holds": 0, "fallback_hold_ticks": 0,
             "nonfinite_obs": 0, "math_faults": 0, "nonfinite_guards": 0, "torque_clips": 0,
-            "kinematics_faults": 0, "reacquire_ticks": 0,
+            "kinematics_faults": 0, "reacquire_ticks": 0, "gait_deferrals": 0,
         }
         #: Message of the last math fault ("" if none).
         self.last_fault = ""
@@ -356,6 +360,8 @@ class DualStageController:
         #: the object's frame (vision) (4, 3) [m], (4, 3) (NaN: never touched).
         self._anchor = np.full((4, 3), np.nan)
         self._anchor_n = np.full((4, 3), np.nan)
+        #: Per finger, until when it may not start a gait (its last one was deferred) [s].
+        self._no_start_until = np.full(4, -np.inf)
         self.f_solved = np.zeros(12)
         self._f_squeeze = 0.0
         self._tau_last = np.zeros(12)
@@ -585,14 +591,21 @@ class DualStageController:
                        else (self.q_ref if self.q_ref is not None else -np.inf) - cfg.quality.delta_q_drop)
             if (cfg.task.gaits and n_contact == 4 and gq.Q < delta_q
                     and obs.t - self.hold_since >= cfg.quality.min_hold_time and not self.fallback_hold):
-                self.mode = Mode.GAIT
-                self.breaking = cand
-                self.gait_since = obs.t
-                self.qdot_des_prev = np.zeros(3)
-                self._gait_q_start = gq.Q
-                self._lp_fail_run = 0
-                self.counters["gaits"] += 1
-                diag.gait_event = "start"
+                start, q_start = cand, gq.Q
+                if obs.t < self._no_start_until[cand]:  # its last gait was deferred: another finger
+                    blocked = [k for k in range(4) if obs.t < self._no_start_until[k]]
+                    start = quality.select_breaking_finger(q, self.q_min, self.q_max, c.points, cfg.quality.w1,
+                                                           cfg.quality.w2, exclude=blocked, check=self._check)
+                    q_start = self._quality(q, c, start).Q if start >= 0 else q_start
+                if start >= 0:
+                    self.mode = Mode.GAIT
+                    self.breaking = start
+                    self.gait_since = obs.t
+                    self.qdot_des_prev = np.zeros(3)
+                    self._gait_q_start = q_start
+                    self._lp_fail_run = 0
+                    self.counters["gaits"] += 1
+                    diag.gait_event = "start"
         elif self.mode == Mode.GAIT:
             gq = self._quality(q, c, self.breaking)
         else:
@@ -677,6 +690,39 @@ class DualStageController:
         active = c.in_contact.copy()
         if self.mode == Mode.GAIT:
             active[self.breaking] = False
+        f_star = self._forces(obs, c, active, W_des, diag)
+        if diag.gait_event == "start" and self._holders_overloaded(kin, c, f_star):
+            b = self.breaking
+            self._defer_gait(obs.t, diag)
+            tau[3 * b:3 * b + 3] = kin.gravity[3 * b:3 * b + 3]  # no eq. (9) torque: it holds again
+            active[b] = c.in_contact[b]
+            f_star = self._forces(obs, c, active, W_des, diag)
+        self.f_prev = f_star
+        diag.forces = f_star
+        times["qp"] = time.perf_counter() - t_qp0
+        for k in range(4):
+            sl = slice(3 * k, 3 * k + 3)
+            if active[k]:
+                tau[sl] += c.jacobians[k].T @ f_star[sl]  # τ = J_hᵀ f* + N(q)
+            elif self.mode == Mode.GAIT and k == self.breaking:
+                continue
+            elif far[k]:
+                self._reacquire(obs, kin, c, R, k, qdot[k], tau, diag)
+            else:
+                tau[sl] += self._press(k, c, qdot[k], np.zeros(3))
+
+        if broken is not None:  # limp: gravity only (it is out of the QP, so it must not push)
+            for k in np.flatnonzero(broken).tolist():
+                tau[3 * k:3 * k + 3] = kin.gravity[3 * k:3 * k + 3]
+        diag.mode = self.mode
+        diag.breaking = self.breaking
+        return tau
+
+    def _forces(self, obs: Observation, c: _Contacts, active: np.ndarray, W_des: np.ndarray,
+                diag: Diagnostics) -> np.ndarray:
+        """Contact forces f* (12,) [N] of the fingers ``active``: the force QP (eq. 12), or
+        the fallbacks of a failed one (see the module doc, "Faults")."""
+        cfg = self.config
         f = cfg.force
         try:
             fqp = forces.build_force_qp(c.points, c.normals, obs.object_pos, active, W_des, self.f_prev,
@@ -714,26 +760,35 @@ class DualStageController:
                     f_star = self.f_prev * np.repeat(active, 3)
             else:
                 f_star = self.f_prev * np.repeat(active, 3)
-        self.f_prev = f_star
-        diag.forces = f_star
-        times["qp"] = time.perf_counter() - t_qp0
-        for k in range(4):
-            sl = slice(3 * k, 3 * k + 3)
-            if active[k]:
-                tau[sl] += c.jacobians[k].T @ f_star[sl]  # τ = J_hᵀ f* + N(q)
-            elif self.mode == Mode.GAIT and k == self.breaking:
-                continue
-            elif far[k]:
-                self._reacquire(obs, kin, c, R, k, qdot[k], tau, diag)
-            else:
-                tau[sl] += self._press(k, c, qdot[k], np.zeros(3))
+        return f_star
 
-        if broken is not None:  # limp: gravity only (it is out of the QP, so it must not push)
-            for k in np.flatnonzero(broken).tolist():
-                tau[3 * k:3 * k + 3] = kin.gravity[3 * k:3 * k + 3]
-        diag.mode = self.mode
-        diag.breaking = self.breaking
-        return tau
+    def _holders_overloaded(self, kin: HandKinematics, c: _Contacts, f_star: np.ndarray) -> bool:
+        """Whether the holders of a starting gait would need more than
+        ``gait.start_torque_fraction`` of a joint's effort limit: τ = J_kᵀ f*_k + N(q)
+        for every finger but the breaking one (see :class:`stack.config.GaitConfig`)."""
+        limit = self.config.gait.start_torque_fraction * self.model.effort_max
+        for k in range(4):
+            if k == self.breaking:
+                continue
+            sl = slice(3 * k, 3 * k + 3)
+            if (np.abs(c.jacobians[k].T @ f_star[sl] + kin.gravity[sl]) > limit[sl]).any():
+                return True
+        return False
+
+    def _defer_gait(self, t: float, diag: Diagnostics) -> None:
+        """Take back this tick's gait start (the holders would be overloaded): HOLD, and
+        the finger may not start a gait for ``gait.start_retry_after``."""
+        self._no_start_until[self.breaking] = t + self.config.gait.start_retry_after
+        self.mode = Mode.HOLD
+        self.breaking = -1
+        self.qdot_des_prev = np.zeros(3)
+        self.counters["gaits"] -= 1
+        self.counters["gait_deferrals"] += 1
+        diag.gait_event = ""
+        diag.faults |= FAULT_BITS["gait_deferred"]
+        diag.qdot_des = np.full(3, np.nan)
+        diag.qdot_rate = diag.qdot_achievable = float("nan")
+        diag.lp_status, diag.lp_repaired = "", False
 
     # ---------------------------------------------------------------- phases
     def _approach(self, obs: Observation, kin: HandKinematics, c: _Contacts, tau: np.ndarray) -> None:

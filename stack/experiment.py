@@ -249,7 +249,9 @@ def fault_summary(s: dict, control_dt: float) -> dict:
       whose torque had non-finite entries replaced and ticks whose torque was saturated
       to the joint effort limits;
     - ``reacquire_ticks``: ticks in which a finger off the surface for too long moved
-      back toward where it last touched the object.
+      back toward where it last touched the object;
+    - ``gait_deferrals``: gait starts taken back because the holders would have needed
+      too much joint torque (``GaitConfig.start_torque_fraction``).
     """
     mode = s["mode"]
     lost = mode == int(Mode.LOST)
@@ -269,6 +271,7 @@ def fault_summary(s: dict, control_dt: float) -> dict:
         "torque_clips": int(((faults & FAULT_BITS["torque_clip"]) != 0).sum()),
         "kinematics_faults": int(((faults & FAULT_BITS["kinematics_fault"]) != 0).sum()),
         "reacquire_ticks": int(((faults & FAULT_BITS["reacquire"]) != 0).sum()),
+        "gait_deferrals": int(((faults & FAULT_BITS["gait_deferred"]) != 0).sum()),
     }
 
 

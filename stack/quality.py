@@ -572,7 +572,7 @@ def _remaining_quality(p: np.ndarray, k: int) -> float:
 
 
 def select_breaking_finger(q, q_min, q_max, p, w1: float = W1_DEFAULT,
-                           w2: float = W2_DEFAULT, current=None, *, check: bool = True) -> int:
+                           w2: float = W2_DEFAULT, current=None, *, exclude=(), check: bool = True) -> int:
     """Choose the breaking finger ``I_b`` (Sec. 3).
 
     The paper: "the preferred finger for gaiting is the one with small finger
@@ -593,12 +593,15 @@ def select_breaking_finger(q, q_min, q_max, p, w1: float = W1_DEFAULT,
         w1, w2: Weights of eq. (3), ``> 0``.
         current: Index of a finger that is already free, or ``None``; if given it is
             returned unchanged.
+        exclude: Fingers that may not be chosen (ours: the controller's gait-start
+            check, see :class:`stack.config.GaitConfig`); the best of the others.
         check: ``False``: trusted call, no validation (see the module doc): ``q``, ``p``
             finite float arrays (4, 3), ``q_min``, ``q_max`` finite (4, 3) or (3,) with
-            ``q_max > q_min``, ``w1``, ``w2`` floats > 0, ``current`` None or an int 0..3.
+            ``q_max > q_min``, ``w1``, ``w2`` floats > 0, ``current`` None or an int 0..3,
+            ``exclude`` a collection of ints 0..3.
 
     Returns:
-        The finger index 0..3.
+        The finger index 0..3, or −1 if ``exclude`` holds every finger.
     """
     if check:
         if current is not None:
@@ -607,12 +610,20 @@ def select_breaking_finger(q, q_min, q_max, p, w1: float = W1_DEFAULT,
         q_min, q_max = _limits(q_min, q_max, q.shape)
         p = _array("p", p, (N_FINGERS, 3))
         w1, w2 = _weights(w1, w2)
+        exclude = [_finger_index("exclude", k) for k in exclude]
     elif current is not None:
         return current
     r = (q - 0.5 * (q_min + q_max)) / (q_max - q_min)  # (3,) limits broadcast over the fingers
     # finger manipulability per finger (np.add.reduce is what np.sum calls)
     fm = [-x for x in np.add.reduce(r * r, axis=1).tolist()]
     rq = _remaining_qualities(p.tolist())
+    if exclude:
+        allowed = [k for k in range(N_FINGERS) if k not in exclude]
+        if not allowed:
+            return -1
+        scores = [w1 * rq[k] - w2 * fm[k] for k in allowed]
+        nan = [k for k, x in zip(allowed, scores) if x != x]
+        return nan[0] if nan else allowed[scores.index(max(scores))]  # first maximum
     # np.argmax(w1 rq − w2 fm) on Python floats: the first maximum (or the first NaN)
     best, top = 0, w1 * rq[0] - w2 * fm[0]
     if top == top:

@@ -54,6 +54,24 @@ def test_mode_sequence(short_run):
     assert ((breaking >= 0) == (mode == Mode.GAIT)).all()
 
 
+def test_gait_start_with_overloaded_holders_is_deferred():
+    """With start_torque_fraction = 0.05 (0.1 N·m, less than any holder needs) every gait
+    start is taken back the same tick: no GAIT tick, each deferral flagged, a deferred
+    finger not tried again for start_retry_after, and the four fingers keep the object."""
+    from stack.controller import FAULT_BITS
+
+    cfg = config_from_dict({"solver": "exact", "gait": {"start_torque_fraction": 0.05, "start_retry_after": 0.2}})
+    result = run_experiment(ExperimentSpec(duration=DURATION, controller=cfg))
+    s, series = result.summary, result.series
+    assert not s["dropped"] and s["gait_count"] == 0
+    assert not (series["mode"] == Mode.GAIT).any() and (series["breaking"] == -1).all()
+    deferred = series["t"][(series["faults"].astype(int) & FAULT_BITS["gait_deferred"]) != 0]
+    assert s["gait_deferrals"] == deferred.size >= 4
+    # 4 fingers, each blocked for 0.2 s after its deferral: at most 4 deferrals in any 0.2 s
+    for t0 in deferred:
+        assert ((deferred >= t0) & (deferred < t0 + 0.2 - 1e-9)).sum() <= 4
+
+
 def _run_until(ctrl, plant, obs, predicate, max_ticks):
     for _ in range(max_ticks):
         cmd, diag = ctrl.step(obs)

@@ -457,3 +457,20 @@ def test_select_finger_keeps_current_and_uses_documented_score():
         assert qm.select_breaking_finger(q, Q_MIN, Q_MAX, p, w1, w2, current=cur) == cur
     with pytest.raises(ValueError):
         qm.select_breaking_finger(q, Q_MIN, Q_MAX, p, current=7)
+
+
+def test_select_finger_skips_excluded_fingers():
+    rng = np.random.default_rng(SEED + 10)
+    for _ in range(50):
+        q = rng.uniform(Q_MIN, Q_MAX, size=(4, 3))
+        p = 0.05 * rng.normal(size=(4, 3))
+        score = np.array([0.99 * qm.remaining_quality(p, k) - 0.06 * qm.finger_manipulability(q[k], Q_MIN, Q_MAX)
+                          for k in range(4)])
+        exclude = [int(k) for k in rng.choice(4, size=int(rng.integers(1, 4)), replace=False)]
+        allowed = [k for k in range(4) if k not in exclude]
+        want = allowed[int(np.argmax(score[allowed]))]
+        for check in (True, False):
+            assert qm.select_breaking_finger(q, Q_MIN, Q_MAX, p, 0.99, 0.06, exclude=exclude, check=check) == want
+            assert qm.select_breaking_finger(q, Q_MIN, Q_MAX, p, 0.99, 0.06, exclude=range(4), check=check) == -1
+    with pytest.raises(ValueError, match="exclude must be in 0..3, got 4"):
+        qm.select_breaking_finger(q, Q_MIN, Q_MAX, p, exclude=[4])
