@@ -214,10 +214,22 @@ class GaitConfig:
             off the surface in the 40 s cylinder and ellipsoid runs, so this never fires
             there), not after a push that moved the object away by centimetres.
         reacquire_speed: Fingertip speed while re-acquiring [m/s]. Measured on the
-            ellipsoid row with mass error and push of ``bench/reproduce.py``: 0.02 m/s held
-            it with every solver; 0.05 m/s, or distance / 0.5 s where faster, dropped it at
-            28–32 s with piqp and exact (why, not investigated).
+            ellipsoid row with mass error and push of ``bench/reproduce.py`` (piqp): 0.02
+            and 0.05 m/s both hold it (7.61 rad, 9.7 mrad; 2 and 4 one-tick episodes with
+            < 3 contacts). Before the funnel below and the gait-start check, 0.05 m/s
+            dropped it at 28 s (a gait start that overloaded the holders) and, with the
+            check, lost tracking at 39.5 s (a distal link on the object, see
+            ``reacquire_funnel``).
         reacquire_depth: How far inside the last contact the re-acquiring fingertip aims [m].
+        reacquire_standoff, reacquire_funnel: The re-acquiring fingertip comes back along
+            the contact's normal: its target stands ``reacquire_standoff`` outside the last
+            contact when the tip is ``reacquire_funnel`` or more off to the side of it, and
+            moves linearly to ``reacquire_depth`` inside as the tip gets in front of it [m].
+            Measured on the pushed ellipsoid with ``reacquire_speed = 0.05``: aiming
+            straight at the contact, finger 0's distal link lay on the object (MuJoCo
+            contact; the tactile sensors are in the tips only, so the controller cannot
+            see it) and pushed its abduction joint with 0.07 N·m against the 0.05 N·m of
+            eq. (9): the tip drifted from 5 to 31 mm off its target in 4 s.
         start_torque_fraction: Ours, not in the paper: a gait starts only if, on its first
             tick, the force QP (eq. 12) without the breaking finger gives every holding
             joint |τ| ≤ this fraction of its effort limit (URDF, 2 N·m); otherwise the
@@ -250,6 +262,8 @@ class GaitConfig:
     reacquire_after: float = spec_field(0.1, POSITIVE)
     reacquire_speed: float = spec_field(0.02, POSITIVE)
     reacquire_depth: float = spec_field(0.005, POSITIVE)
+    reacquire_standoff: float = spec_field(0.01, NON_NEGATIVE)
+    reacquire_funnel: float = spec_field(0.01, POSITIVE)
     start_torque_fraction: float = spec_field(0.5, Range(0.0, 1.0, hi_closed=True))
     start_retry_after: float = spec_field(0.2, NON_NEGATIVE)
     termination: str = spec_field("planned", ("achievable", "planned"))

@@ -415,9 +415,10 @@ class DualStageController:
                    qdot_b: np.ndarray, tau: np.ndarray, diag: Diagnostics) -> np.ndarray:
         """Move finger ``b``, off the surface for ``gait.reacquire_after``, back onto the
         object (see :class:`stack.config.GaitConfig`): toward where its fingertip last
-        touched, carried along with the object's observed pose ``R``, ``obs.object_pos``
-        and ``reacquire_depth`` deeper along the normal it had there; never touched:
-        horizontally toward the object's axis. q̇_des is the damped least-squares joint
+        touched, carried along with the object's observed pose ``R``, ``obs.object_pos``,
+        along the normal it had there (a target ``reacquire_standoff`` outside while the
+        tip is off to the side, ``reacquire_depth`` inside once it is in front); never
+        touched: horizontally toward the object's axis. q̇_des is the damped least-squares joint
         velocity of a fingertip velocity of ``reacquire_speed`` in that direction,
         clipped into (8b); eq. (9) presses along that contact's normal. Adds the finger's
         torque to ``tau`` and returns q̇_des (3,) [rad/s]."""
@@ -425,7 +426,14 @@ class DualStageController:
         tip = kin.tip_positions[b]
         if not math.isnan(self._anchor[b, 0]):
             n = R @ self._anchor_n[b]
-            e = obs.object_pos + R @ self._anchor[b] - g.reacquire_depth * n - tip
+            a = obs.object_pos + R @ self._anchor[b]  # fingertip centre at the last contact
+            # funnel: off to the side of the contact the target stands off along n, right in
+            # front of it the target is reacquire_depth inside: the tip comes back along −n
+            # (a straight line from the side drags the distal link over the surface)
+            d = tip - a
+            side = d - d.dot(n) * n
+            w = min(1.0, math.sqrt(side.dot(side)) / g.reacquire_funnel)
+            e = a + (w * g.reacquire_standoff - (1.0 - w) * g.reacquire_depth) * n - tip
         else:
             e = obs.object_pos - tip
             e[2] = 0.0

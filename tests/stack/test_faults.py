@@ -439,38 +439,52 @@ def test_fault_summary_counts_episodes():
 REACQUIRE_S = 3.8
 
 
-def _recording(loop: Loop, seen: list):
-    """Wrap the controller's step to keep (observation, diagnostics) of re-acquire ticks."""
+def _recording(loop: Loop, seen: list, anchors: list | None = None):
+    """Wrap the controller's step to keep (observation, diagnostics) of re-acquire ticks
+    (and, in ``anchors``, the controller's last-contact anchors and normals then)."""
     step = loop.ctrl.step
 
     def recording_step(obs):
         cmd, d = step(obs)
         if d.faults & FAULT_BITS["reacquire"]:
             seen.append((obs, d))
+            if anchors is not None:
+                anchors.append((loop.ctrl._anchor.copy(), loop.ctrl._anchor_n.copy()))
         return cmd, d
 
     loop.ctrl.step = recording_step
 
 
-def _check_reacquire_velocity(loop: Loop, seen: list, k: int) -> None:
+def _check_reacquire_velocity(loop: Loop, seen: list, anchors: list, k: int) -> None:
     """The fingertip velocity asked for has the re-acquire speed (unless (8b) clips it)
-    and heads toward the object (horizontally toward its axis, where it last touched)."""
+    and heads for the funnel target of :meth:`DualStageController._reacquire`: where the
+    tip last touched, carried with the object's pose, offset along that contact's normal
+    (reacquire_standoff outside off to the side, reacquire_depth inside in front)."""
+    from stack.controller import quat_to_matrix
+
     g = loop.ctrl.config.gait
-    for obs, d in seen:
+    for (obs, d), (anchor, anchor_n) in zip(seen, anchors):
         kin = loop.ctrl.model.kinematics(obs.q)
         qd = d.qdot_des
-        to_axis = obs.object_pos - kin.tip_positions[k]
-        to_axis[2] = 0.0
+        R = quat_to_matrix(*obs.object_quat)
+        a, n = obs.object_pos + R @ anchor[k], R @ anchor_n[k]
+        tip = kin.tip_positions[k]
+        side = (tip - a) - ((tip - a) @ n) * n
+        w = min(1.0, np.linalg.norm(side) / g.reacquire_funnel)
+        e = a + (w * g.reacquire_standoff - (1.0 - w) * g.reacquire_depth) * n - tip
         v = kin.tip_jacobians[k] @ qd
         if np.abs(qd).max() < g.qdot_max - 1e-9:
             assert np.linalg.norm(v) == pytest.approx(g.reacquire_speed, rel=0.02)
-        assert v @ to_axis > 0
+            assert v @ e / (np.linalg.norm(v) * np.linalg.norm(e)) > 0.99
+        else:
+            assert v @ e > 0
 
 
 def test_breaking_finger_pulled_far_off_reacquires_the_surface():
     """1 N radially on the gaiting fingertip for 0.2 s: it is off the surface for longer
-    than gait.reacquire_after, stops following the LP, moves back toward where it last
-    touched the object, touches again and ends the gait normally; the grasp holds."""
+    than gait.reacquire_after, stops following the LP, moves back to where it last
+    touched the object (along that contact's normal), touches again and ends the gait
+    normally; the grasp holds."""
     loop = Loop("piqp")
     g = loop.ctrl.config.gait
     t_gait = _to_gait(loop)
@@ -479,13 +493,14 @@ def test_breaking_finger_pulled_far_off_reacquires_the_surface():
     b = loop.ctrl.breaking
     t0 = _pull(loop, [b], 1.0, 0.2)
     seen: list = []
-    _recording(loop, seen)
+    anchors: list = []
+    _recording(loop, seen, anchors)
     loop.run(t0 + 3.0)
     c = loop.ctrl.counters
     assert c["reacquire_ticks"] == len(seen) > 0
     assert seen[0][0].t - t0 >= g.reacquire_after - EPS
     assert all(not obs.tactile.in_contact[b] for obs, _ in seen)
-    _check_reacquire_velocity(loop, seen, b)
+    _check_reacquire_velocity(loop, seen, anchors, b)
     # it touched again and the gait ended normally, after the last re-acquire tick
     assert [k for _, k in loop.events][:2] == ["start", "end"]
     assert loop.ctrl.gait_log[0]["kind"] == "end" and loop.ctrl.gait_log[0]["end"] > seen[-1][0].t
@@ -518,3 +533,43 @@ def test_holder_thrown_off_in_hold_reacquires_the_surface():
     assert loop.ctrl.counters["lost_episodes"] == 0
     loop.assert_output_safe()
     _held(loop, t0, z0)
+
+
+@pytest.mark.parametrize("side_mm, along", [(0.0, True), (30.0, False), (5.0, None)])
+def test_reacquire_comes_back_along_the_contact_normal(side_mm, along):
+    """The re-acquire target funnels the fingertip back along the last contact's normal n:
+    straight in front of the contact it aims reacquire_depth inside (velocity along −n);
+    reacquire_funnel or more to the side it aims reacquire_standoff outside; in between
+    the target's offset along n is interpolated."""
+    from types import SimpleNamespace
+
+    from stack.controller import Diagnostics, _Contacts
+
+    ctrl = DualStageController(ControllerConfig(solver="exact"))
+    g = ctrl.config.gait
+    spec = ExperimentSpec()
+    kin = ctrl.model.kinematics(start_configuration(spec, ctrl.model))
+    b = 0
+    tip = kin.tip_positions[b]
+    n = np.array([1.0, 0.0, 0.0])  # outward normal of the last contact (object frame = world)
+    t = np.array([0.0, 1.0, 0.0])
+    side = 1e-3 * side_mm
+    a = tip - 0.02 * n - side * t  # tip centre at the last contact: the tip is 20 mm out along n
+    ctrl._anchor[b], ctrl._anchor_n[b] = a, n
+    c = _Contacts(points=kin.tip_positions.copy(), normals=np.tile(n, (4, 1)),
+                  jacobians=kin.point_jacobians(kin.tip_positions), in_contact=np.zeros(4, bool),
+                  force=np.zeros(4))
+    obs = SimpleNamespace(object_pos=np.zeros(3))
+    qdot_des = ctrl._reacquire(obs, kin, c, np.eye(3), b, np.zeros(3), np.zeros(12), Diagnostics())
+    v = kin.tip_jacobians[b] @ qdot_des
+    w = min(1.0, side / g.reacquire_funnel)
+    target = a + (w * g.reacquire_standoff - (1.0 - w) * g.reacquire_depth) * n
+    e = target - tip
+    assert np.abs(qdot_des).max() < g.qdot_max  # not clipped: the velocity is the asked one
+    # 0.1 % of the speed: the damping (1e-6 on J Jᵀ) of the least-squares joint velocity
+    tol = 1e-3 * g.reacquire_speed
+    np.testing.assert_allclose(v, g.reacquire_speed * e / np.linalg.norm(e), atol=tol)
+    if along is True:
+        np.testing.assert_allclose(v, -g.reacquire_speed * n, atol=tol)
+    elif along is False:  # off to the side: mostly sideways, toward in front of the contact
+        assert v @ t < 0 and abs(v @ n) < abs(v @ t)
