@@ -50,6 +50,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from bench.run import cpu_model
 from stack.config import config_from_dict
 from stack.controller import DualStageController, Mode
 from stack.experiment import ExperimentSpec, controller_config, run_experiment
@@ -211,7 +212,7 @@ def run(duration: float, repeats: int, solvers: list[str], record_solver: str,
         "_meta": {
             "command": " ".join(["python -m bench.tick_replay", *sys.argv[1:]]),
             "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-            "cpu": _cpu_model(), "cores": os.cpu_count(), "python": platform.python_version(),
+            "cpu": cpu_model(), "cores": os.cpu_count(), "python": platform.python_version(),
             "duration_s": duration, "repeats": repeats, "record_solver": record_solver,
             "idle_gaps_s": list(idle_gaps),
             "recorded_run": {k: rec.summary.get(k) for k in ("rotation_rad", "gait_count", "dropped", "tick_us")},
@@ -224,16 +225,6 @@ def run(duration: float, repeats: int, solvers: list[str], record_solver: str,
         },
         "rows": [{"backend": s, "idle_gap_s": g, **summarize(runs[(s, g)])} for s, g in cells],
     }
-
-
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def _us(x: float) -> str:
