@@ -21,7 +21,7 @@ interleaved (the order of the backends rotates every repeat), and reports per ba
 ``--idle-gaps 0,0.0015`` replays each backend also with the thread asleep for 1.5 ms
 before every tick (untimed), as the controller service waits between two observations
 (lockstep: the plant's step and two zenoh hops; realtime: the rest of the period). On
-this VM a tick after an idle gap takes 1.6–1.8× as long for the same work: what an idle
+this VM a tick after an idle gap takes 1.6–2.1× as long for the same work: what an idle
 vCPU costs on waking (caches, branch predictors), not the controller's work. This is why
 the ``fingergait demo`` controller process reports slower ticks than ``fingergait run``.
 
