@@ -51,6 +51,7 @@ from typing import NamedTuple
 import numpy as np
 
 from bench.run import cpu_model
+from services.figures import percentiles_us
 from stack.config import config_from_dict
 from stack.controller import DualStageController, Mode
 from stack.experiment import ExperimentSpec, controller_config, run_experiment
@@ -137,14 +138,9 @@ def replay(stream: list[Observation], spec: ExperimentSpec, solver: str, idle_ga
     return Replay(total, cpu, stages, mode, tau)
 
 
-def _pct(x: np.ndarray, q: float) -> float:
-    return float(np.percentile(x, q)) if x.size else float("nan")
-
-
 def _stats_us(x: np.ndarray) -> dict:
-    us = np.asarray(x) * 1e6
-    return {"n": int(us.size), "p50": _pct(us, 50), "p99": _pct(us, 99),
-            "max": float(us.max()) if us.size else float("nan")}
+    """``{"n", "p50", "p99", "max"}`` of times given in [s], in [µs]."""
+    return {"n": int(np.size(x)), **percentiles_us(x)}
 
 
 def summarize(runs: list[Replay]) -> dict:
@@ -160,7 +156,7 @@ def summarize(runs: list[Replay]) -> dict:
     stage_p50 = {}
     for j, name in enumerate(STAGES):
         sel = (runs[0].stages[:, j] > 0) & manip  # the stage ran (lp: gait ticks)
-        stage_p50[name] = _pct(best_stages[sel, j] * 1e6, 50)
+        stage_p50[name] = percentiles_us(best_stages[sel, j])["p50"]
     modes_agree = all(np.array_equal(r.mode, runs[0].mode) for r in runs[1:])
     return {
         "repeats": len(runs),

@@ -617,20 +617,13 @@ def select_breaking_finger(q, q_min, q_max, p, w1: float = W1_DEFAULT,
     # finger manipulability per finger (np.add.reduce is what np.sum calls)
     fm = [-x for x in np.add.reduce(r * r, axis=1).tolist()]
     rq = _remaining_qualities(p.tolist())
-    if exclude:
-        allowed = [k for k in range(N_FINGERS) if k not in exclude]
-        if not allowed:
-            return -1
-        scores = [w1 * rq[k] - w2 * fm[k] for k in allowed]
-        nan = [k for k, x in zip(allowed, scores) if x != x]
-        return nan[0] if nan else allowed[scores.index(max(scores))]  # first maximum
-    # np.argmax(w1 rq − w2 fm) on Python floats: the first maximum (or the first NaN)
-    best, top = 0, w1 * rq[0] - w2 * fm[0]
-    if top == top:
-        for k in range(1, N_FINGERS):
-            score = w1 * rq[k] - w2 * fm[k]
-            if not score <= top:
-                best, top = k, score
-                if score != score:
-                    break
+    # argmax over the allowed fingers of w1 rq − w2 fm on Python floats: the first maximum
+    # (or the first NaN, as np.argmax); −1 if none is allowed
+    best, top = -1, math.nan
+    for k in (range(N_FINGERS) if not exclude else [k for k in range(N_FINGERS) if k not in exclude]):
+        score = w1 * rq[k] - w2 * fm[k]
+        if best < 0 or not score <= top:
+            best, top = k, score
+            if score != score:
+                break
     return best
