@@ -241,6 +241,19 @@ class GaitConfig:
             70 ms, and the second one dropped the object (yaw error 0.11 rad in 0.2 s).
         start_retry_after: How long a finger whose gait was not started may not start
             one [s].
+        track_position_error, track_orientation_error: Ours, not in the paper: gaits run
+            only while the object tracks its trajectory. While vision puts it more than
+            ``track_position_error`` [m] or ``track_orientation_error`` [rad] off the
+            desired pose (twice the paper's 5 mm; 2.5× its 0.02 rad), no gait starts and
+            a running one is aborted (the breaking finger presses back), so the hand
+            rides out a push with four fingers (fault bit ``off_track``); gaits start
+            again once it has been back on track for ``track_dwell`` [s] (after a push
+            the object swings back past its target: the eq. 11 loop with the paper's
+            gains has a damping ratio of 0.47, and the integral wound up in the push).
+            Nominal runs stay within 4.8 mm / 10.6 mrad, where this never fires.
+            Measured (mass error 25 %, 2 N push for 0.5 s at 2.5 s, piqp): without it
+            gaits started at 23 and 33 mm off, and a holder whose normal force had
+            dropped to 1 N slipped off three times (fewer than 3 contacts for a tick).
         termination: Which Q̇ is compared with δ: ``"achievable"`` (ours): the
             best Q̇ over (8b)+(8c) without the rate bound (8d), i.e. the quality can no
             longer be improved along the surface (a stationary point of Q, cf. the
@@ -266,6 +279,9 @@ class GaitConfig:
     reacquire_funnel: float = spec_field(0.01, POSITIVE)
     start_torque_fraction: float = spec_field(0.5, Range(0.0, 1.0, hi_closed=True))
     start_retry_after: float = spec_field(0.2, NON_NEGATIVE)
+    track_position_error: float = spec_field(0.01, POSITIVE)
+    track_orientation_error: float = spec_field(0.05, POSITIVE)
+    track_dwell: float = spec_field(0.5, NON_NEGATIVE)
     termination: str = spec_field("planned", ("achievable", "planned"))
 
     def __post_init__(self) -> None:

@@ -16,6 +16,8 @@ Gait state machine (explicit, see :class:`Mode`)::
         ours, see GaitConfig)                                                    [gait_deferrals]
     GAIT(k) --Q̇* < δ after min_duration, or max_duration, and k in contact--> HOLD
     GAIT(k) --a holding finger loses contact--> HOLD (gait aborted, k presses back)
+    GAIT(k) --the object off its trajectory (GaitConfig.track_*; ours)--> HOLD (aborted;
+        no gait starts until it has been back on track for track_dwell)  [off_track_aborts]
     HOLD/GAIT --fewer than 3 fingers in contact--> LOST (all fingers press back)   [lost_episodes]
     LOST --≥ 3 in contact--> HOLD (re-grasped)                                      [regrasps]
 
@@ -250,6 +252,7 @@ FAULT_BITS = {
     "kinematics_fault": 128,  # a finger's contact Jacobian is non-finite: finger not used
     "reacquire": 256,  # a finger off the surface too long: back to where it last touched
     "gait_deferred": 512,  # a gait's holders would need too much torque: not started
+    "off_track": 1024,  # the object is off its trajectory: no gait starts, a running one aborts
 }
 
 
@@ -346,7 +349,7 @@ class DualStageController:
             "lost_episodes": 0, "regrasps": 0, "lost_ticks": 0, "last_lost_s": 0.0,
             "lp_fail_aborts": 0, "fallback_holds": 0, "fallback_hold_ticks": 0,
             "nonfinite_obs": 0, "math_faults": 0, "nonfinite_guards": 0, "torque_clips": 0,
-            "kinematics_faults": 0, "reacquire_ticks": 0, "gait_deferrals": 0,
+            "kinematics_faults": 0, "reacquire_ticks": 0, "gait_deferrals": 0, "off_track_aborts": 0,
         }
         #: Message of the last math fault ("" if none).
         self.last_fault = ""
@@ -362,6 +365,8 @@ class DualStageController:
         self._anchor_n = np.full((4, 3), np.nan)
         #: Per finger, until when it may not start a gait (its last one was deferred) [s].
         self._no_start_until = np.full(4, -np.inf)
+        #: Since when the object has been on its trajectory (GaitConfig.track_*) [s].
+        self._on_track_since = 0.0
         self.f_solved = np.zeros(12)
         self._f_squeeze = 0.0
         self._tau_last = np.zeros(12)
@@ -569,11 +574,27 @@ class DualStageController:
         if broken is not None:
             far &= ~broken
 
-        # ---- mode transitions on contact loss (and on a persistent QP failure)
+        # ---- the desired object motion and the tracking error (vision vs. trajectory)
+        des = self.trajectory(obs.t - self.t_manip0)
+        e = np.concatenate([obs.object_pos - des.position, forces.rotation_error(R, des.rotation, check=False)])
+        ep, eo = e[:3], e[3:]
+        on_track = (math.sqrt(ep.dot(ep)) <= cfg.gait.track_position_error
+                    and math.sqrt(eo.dot(eo)) <= cfg.gait.track_orientation_error)
+        if not on_track:
+            diag.faults |= FAULT_BITS["off_track"]
+            self._on_track_since = math.inf
+        elif self._on_track_since > obs.t:
+            self._on_track_since = obs.t
+        settled_on_track = obs.t - self._on_track_since >= cfg.gait.track_dwell
+
+        # ---- mode transitions on contact loss, a persistent QP failure, or off track
         if self.mode == Mode.GAIT:
             holders = [k for k in range(4) if k != self.breaking]
             if (not c.in_contact[holders].all() or self.fallback_hold
                     or (broken is not None and broken[self.breaking])):
+                self._end_gait(obs.t, "abort", diag, q, c)
+            elif not on_track:
+                self.counters["off_track_aborts"] += 1
                 self._end_gait(obs.t, "abort", diag, q, c)
         if n_contact < 3:
             if self.mode != Mode.LOST:
@@ -598,7 +619,8 @@ class DualStageController:
             delta_q = (cfg.quality.delta_q if cfg.quality.delta_q is not None
                        else (self.q_ref if self.q_ref is not None else -np.inf) - cfg.quality.delta_q_drop)
             if (cfg.task.gaits and n_contact == 4 and gq.Q < delta_q
-                    and obs.t - self.hold_since >= cfg.quality.min_hold_time and not self.fallback_hold):
+                    and obs.t - self.hold_since >= cfg.quality.min_hold_time and not self.fallback_hold
+                    and settled_on_track):
                 start, q_start = cand, gq.Q
                 if obs.t < self._no_start_until[cand]:  # its last gait was deferred: another finger
                     blocked = [k for k in range(4) if obs.t < self._no_start_until[k]]
@@ -687,10 +709,8 @@ class DualStageController:
 
         # ---- manipulation controller (Sec. 5, eq. 11-12)
         t_qp0 = time.perf_counter()
-        des = self.trajectory(obs.t - self.t_manip0)
         diag.desired = des
         self._desired_last = des
-        e = np.concatenate([obs.object_pos - des.position, forces.rotation_error(R, des.rotation, check=False)])
         e_dot = np.concatenate([obs.object_linvel - des.velocity, obs.object_angvel - des.angular_velocity])
         diag.pose_error = e
         W_des = self.impedance.desired_wrench(e, e_dot, cfg.control_dt, cfg.impedance.mass_estimate,

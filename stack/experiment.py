@@ -213,6 +213,53 @@ def run_experiment(spec: ExperimentSpec, progress=None, prepare=None) -> RunResu
 TRACKING_LOST_RAD = 0.1
 
 
+#: The paper's tracking targets (Fig. 7): after a push the errors count as recovered once
+#: they are back within these for the rest of the run [m], [rad].
+RECOVERED_POSITION_M = 0.005
+RECOVERED_ORIENTATION_RAD = 0.02
+
+
+def push_recovery(t: np.ndarray, pos_err: np.ndarray, ori_err: np.ndarray, start: float,
+                  duration: float) -> dict:
+    """How a run rode out the push of ``duration`` [s] from ``start`` [s] (paper Fig. 9).
+
+    Args:
+        t: Tick times (n,) [s].
+        pos_err, ori_err: Position [m] and orientation [rad] error norms (n,).
+        start, duration: The push [s].
+
+    Returns:
+        ``max_position_error_m`` / ``max_orientation_error_rad``: maxima from the push's
+        start to the end of the run; ``recovered``: both errors are within
+        :data:`RECOVERED_POSITION_M` / :data:`RECOVERED_ORIENTATION_RAD` at the run's last
+        tick and the push has ended; ``recovery_s``: time from the end of the push to the
+        first tick from which they stay within for the rest of the run (0: never outside
+        after the push; ``None``: not recovered); ``max_position_error_after_m`` /
+        ``max_orientation_error_after_rad``: maxima from the push's end + ``recovery_s``
+        on (``None`` if not recovered); ``push_s`` ``[start, end]``.
+    """
+    end = start + duration
+    during = t >= start
+    out = {"push_s": [float(start), float(end)],
+           "max_position_error_m": float(pos_err[during].max()) if during.any() else None,
+           "max_orientation_error_rad": float(ori_err[during].max()) if during.any() else None,
+           "recovered": False, "recovery_s": None,
+           "max_position_error_after_m": None, "max_orientation_error_after_rad": None}
+    after = np.flatnonzero(t >= end)
+    if after.size == 0:
+        return out
+    outside = (pos_err[after] > RECOVERED_POSITION_M) | (ori_err[after] > RECOVERED_ORIENTATION_RAD)
+    if outside[-1]:
+        return out
+    bad = np.flatnonzero(outside)
+    first = after[bad[-1] + 1] if bad.size else after[0]
+    out["recovered"] = True
+    out["recovery_s"] = float(t[first] - end) if bad.size else 0.0
+    out["max_position_error_after_m"] = float(pos_err[first:].max())
+    out["max_orientation_error_after_rad"] = float(ori_err[first:].max())
+    return out
+
+
 def _gaits(s: dict) -> list[tuple[int, int, int]]:
     """(start index, end index, event code at the end) of every gait in the series."""
     ev = s["gait_event"]
@@ -251,7 +298,9 @@ def fault_summary(s: dict, control_dt: float) -> dict:
     - ``reacquire_ticks``: ticks in which a finger off the surface for too long moved
       back toward where it last touched the object;
     - ``gait_deferrals``: gait starts taken back because the holders would have needed
-      too much joint torque (``GaitConfig.start_torque_fraction``).
+      too much joint torque (``GaitConfig.start_torque_fraction``);
+    - ``off_track_ticks``: ticks with the object off its trajectory by more than
+      ``GaitConfig.track_position_error`` / ``track_orientation_error`` (no gait then).
     """
     mode = s["mode"]
     lost = mode == int(Mode.LOST)
@@ -272,6 +321,7 @@ def fault_summary(s: dict, control_dt: float) -> dict:
         "kinematics_faults": int(((faults & FAULT_BITS["kinematics_fault"]) != 0).sum()),
         "reacquire_ticks": int(((faults & FAULT_BITS["reacquire"]) != 0).sum()),
         "gait_deferrals": int(((faults & FAULT_BITS["gait_deferred"]) != 0).sum()),
+        "off_track_ticks": int(((faults & FAULT_BITS["off_track"]) != 0).sum()),
     }
 
 
@@ -398,5 +448,7 @@ def summarize(spec: ExperimentSpec, s: dict) -> dict:
         "stage_us_p50": {k: pct(s[f"t_{k}"] * 1e6, 50) for k in ("kinematics", "quality", "lp", "qp")},
         "mass_error": spec.mass_error,
         "disturbance_n": spec.disturbance_n,
+        "push": (push_recovery(t, pos_err, ori_err, spec.disturbance_at, spec.disturbance_duration)
+                 if spec.disturbance_n > 0 and spec.disturbance_duration > 0 else None),
         "seed": spec.seed,
     }

@@ -41,6 +41,7 @@ def test_short_run_grasps_lifts_gaits_and_holds(short_run):
     assert s["max_position_error_m"] <= POSITION_TOL
     assert s["rotation_rad"] > 0.5 * s["desired_rotation_rad"] > 0
     assert s["qdot_positive_fraction"] >= 0.95
+    assert s["push"] is None  # no disturbance configured
 
 
 def test_mode_sequence(short_run):
@@ -152,3 +153,54 @@ def test_solver_failures_fall_back_and_are_counted():
     np.testing.assert_allclose(diag.forces[active], f_before[active])
     assert np.isfinite(cmd.tau).all()
     assert np.abs(ctrl.qdot_des_prev - qdot_prev).max() <= ctrl.config.gait.sigma * 2 + 1e-12
+
+
+def _off_track_invariants(spec, series):
+    """No GAIT tick with the object off track, and every gait start preceded by
+    ``track_dwell`` on track."""
+    from stack.controller import FAULT_BITS, GAIT_EVENTS
+
+    off = (series["faults"] & FAULT_BITS["off_track"]) != 0
+    assert off.any()  # the push did take the object off its trajectory
+    assert not (off & (series["mode"] == Mode.GAIT)).any()
+    t = series["t"]
+    dwell = spec.controller.gait.track_dwell
+    for i in np.flatnonzero(series["gait_event"] == GAIT_EVENTS["start"]):
+        assert not off[(t > t[i] - dwell) & (t <= t[i])].any()
+
+
+def test_push_with_a_mass_error_is_ridden_out_and_recovered():
+    """Paper Fig. 9 in short: the controller believes the mass 25 % off and a 2 N push
+    along x (0.5 s, during the rotation) moves the object by centimetres; the object is
+    held by four fingers throughout and the errors come back within the paper's
+    5 mm / 0.02 rad for good (measured: 34.7 mm in the push, recovered 1.62 s after it;
+    without the off-track gate gaits started 23 and 33 mm off and a holder slipped off
+    three times)."""
+    spec = ExperimentSpec(duration=6.0, controller=ControllerConfig(solver="piqp"), mass_error=0.25,
+                          disturbance_n=2.0, disturbance_at=2.5, disturbance_duration=0.5)
+    result = run_experiment(spec)
+    s, p = result.summary, result.summary["push"]
+    assert not s["dropped"] and s["lost_episodes"] == 0
+    assert p["push_s"] == [2.5, 3.0]
+    assert p["max_position_error_m"] > 0.02  # the push is felt
+    assert p["recovered"] and p["recovery_s"] <= 2.0
+    assert p["max_position_error_after_m"] <= 0.005 and p["max_orientation_error_after_rad"] <= 0.02
+    _off_track_invariants(spec, result.series)
+
+
+def test_push_during_a_gait_aborts_it():
+    """A 2 N push 0.3 s long that comes while a gait runs (its start ≈ 4.5 s): once the
+    object is 10 mm off, the gait is aborted and no other starts until the object has been
+    back on track for track_dwell."""
+    from stack.controller import FAULT_BITS, GAIT_EVENTS
+
+    spec = ExperimentSpec(duration=6.0, controller=ControllerConfig(solver="piqp"), disturbance_n=2.0,
+                          disturbance_at=4.8, disturbance_duration=0.3)
+    result = run_experiment(spec)
+    series = result.series
+    assert not result.summary["dropped"]
+    ev, t = series["gait_event"], series["t"]
+    off = (series["faults"] & FAULT_BITS["off_track"]) != 0
+    aborts = np.flatnonzero(ev == GAIT_EVENTS["abort"])
+    assert any(4.8 <= t[i] <= 5.1 and off[i] for i in aborts)
+    _off_track_invariants(spec, series)

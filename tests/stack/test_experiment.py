@@ -6,7 +6,8 @@ from __future__ import annotations
 import numpy as np
 
 from stack.controller import GAIT_EVENTS
-from stack.experiment import ExperimentSpec, _gaits, breaking_finger_gains, plant_config
+from stack.experiment import (RECOVERED_ORIENTATION_RAD, RECOVERED_POSITION_M, ExperimentSpec, _gaits,
+                              breaking_finger_gains, plant_config, push_recovery)
 from stack.model import HandModel
 
 
@@ -58,3 +59,42 @@ def test_breaking_finger_gains_without_gaits_are_empty():
     s, _, _ = _series()
     g = breaking_finger_gains(ExperimentSpec(), s, _gaits(s))
     assert g.manipulability.shape == (0,) and g.quality.shape == (0,)
+
+
+def _push_series():
+    """10 s at 100 Hz: errors 2 mm / 5 mrad, a push 3-4 s raising the position error to
+    20 mm at 4.2 s, back under 5 mm from 5.5 s on except one blip to 6 mm at 6.0 s."""
+    t = np.arange(1000) * 0.01
+    pos = np.full(t.size, 0.002)
+    ori = np.full(t.size, 0.005)
+    peak = (t >= 3.0) & (t < 5.5)
+    pos[peak] = 0.02 - 0.012 * np.abs(t[peak] - 4.2)
+    pos[np.isclose(t, 6.0)] = 0.006
+    ori[np.isclose(t, 4.5)] = 0.03
+    return t, pos, ori
+
+
+def test_push_recovery_by_construction():
+    t, pos, ori = _push_series()
+    r = push_recovery(t, pos, ori, start=3.0, duration=1.0)
+    assert r["push_s"] == [3.0, 4.0]
+    assert r["max_position_error_m"] == 0.02  # at 4.2 s
+    assert r["max_orientation_error_rad"] == 0.03
+    assert r["recovered"]
+    # the last tick outside is the blip at 6.0 s: recovered from 6.01 s, 2.01 s after the push
+    np.testing.assert_allclose(r["recovery_s"], 2.01, atol=1e-9)
+    assert r["max_position_error_after_m"] == 0.002
+    assert r["max_orientation_error_after_rad"] == 0.005
+    assert RECOVERED_POSITION_M == 0.005 and RECOVERED_ORIENTATION_RAD == 0.02
+
+
+def test_push_recovery_never_outside_and_not_recovered():
+    t, pos, ori = _push_series()
+    calm = push_recovery(t, np.full(t.size, 0.001), np.full(t.size, 0.001), start=3.0, duration=1.0)
+    assert calm["recovered"] and calm["recovery_s"] == 0.0
+    pos[-1] = 0.01  # outside at the last tick: not recovered
+    r = push_recovery(t, pos, ori, start=3.0, duration=1.0)
+    assert not r["recovered"] and r["recovery_s"] is None and r["max_position_error_after_m"] is None
+    # a push lasting past the end of the run has no recovery either
+    late = push_recovery(t, np.full(t.size, 0.001), np.full(t.size, 0.001), start=9.5, duration=1.0)
+    assert not late["recovered"] and late["max_position_error_m"] == 0.001
