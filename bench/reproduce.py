@@ -93,6 +93,21 @@ def render(meta: dict, results: list, extra: dict) -> str:
             f"{_fmt(s['own_quality_gain_positive_fraction'], nd=2)} | {s['tick_us']['p50']:.0f} / {s['tick_us']['p99']:.0f} "
             f"({s['tick_cpu_us']['p99']:.0f}) |")
     lines.append("")
+    pushed = [(name, s) for name, s in results if s.get("push")]
+    if pushed:
+        lines += ["Push rows (`stack.experiment.push_recovery`): the largest errors from the push's start on; "
+                  "'recovery': time from the push's end until position and orientation errors stay within 5 mm / "
+                  "0.02 rad for the rest of the run; 'off track': time the object was more than 10 mm / 0.05 rad "
+                  "/ 0.05 m/s off its trajectory (no gaits then, the desired motion paused).", "",
+                  "| run | push [s] | max pos / ori err from the push [mm / mrad] | recovery [s] | "
+                  "contact-loss episodes | off track [s] |", "|---|---|---|---|---|---|"]
+        for name, s in pushed:
+            p = s["push"]
+            rec = _fmt(p["recovery_s"], nd=2) if p["recovered"] else "not recovered"
+            lines.append(f"| {name} | {p['push_s'][0]:g}–{p['push_s'][1]:g} | "
+                         f"{_fmt(p['max_position_error_m'], 1e3)} / {_fmt(p['max_orientation_error_rad'], 1e3)} | "
+                         f"{rec} | {s['lost_episodes']} | {_fmt(s.get('off_track_s'), nd=2)} |")
+        lines.append("")
     if extra:
         lines += [f"Robustness over solvers (the same row with {', '.join(solvers)}; the closed loop is chaotic, "
                   "so solver differences of 1e-9–1e-5 N grow into different runs): held = not dropped; "

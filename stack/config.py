@@ -241,19 +241,25 @@ class GaitConfig:
             70 ms, and the second one dropped the object (yaw error 0.11 rad in 0.2 s).
         start_retry_after: How long a finger whose gait was not started may not start
             one [s].
-        track_position_error, track_orientation_error: Ours, not in the paper: gaits run
-            only while the object tracks its trajectory. While vision puts it more than
-            ``track_position_error`` [m] or ``track_orientation_error`` [rad] off the
-            desired pose (twice the paper's 5 mm; 2.5× its 0.02 rad), no gait starts and
-            a running one is aborted (the breaking finger presses back), so the hand
-            rides out a push with four fingers (fault bit ``off_track``); gaits start
-            again once it has been back on track for ``track_dwell`` [s] (after a push
-            the object swings back past its target: the eq. 11 loop with the paper's
-            gains has a damping ratio of 0.47, and the integral wound up in the push).
-            Nominal runs stay within 4.8 mm / 10.6 mrad, where this never fires.
-            Measured (mass error 25 %, 2 N push for 0.5 s at 2.5 s, piqp): without it
-            gaits started at 23 and 33 mm off, and a holder whose normal force had
-            dropped to 1 N slipped off three times (fewer than 3 contacts for a tick).
+        track_position_error, track_orientation_error, track_velocity_error: Ours, not
+            in the paper: gaits run only while the object tracks its trajectory. While
+            vision puts it more than ``track_position_error`` [m] or
+            ``track_orientation_error`` [rad] off the desired pose (twice the paper's 5 mm;
+            2.5× its 0.02 rad) or its velocity more than ``track_velocity_error`` [m/s] off
+            the desired one (twice the largest seen in the nominal 40 s runs, 26 mm/s: it
+            catches a push within ~20 ms, before the position does), no gait starts and a
+            running one is aborted (the breaking finger presses back): the hand rides out
+            the push with four fingers (fault bit ``off_track``). Gaits start again once
+            the object has been back on track for ``track_dwell`` [s] (after a push it
+            swings back past its target: the eq. 11 loop with the paper's gains has a
+            damping ratio of 0.47, and the integral wound up in the push). Nominal runs
+            never leave the track; with a mass error the object is off while the integral
+            term lifts it (≈ 1 s). See ``TaskConfig.pause_off_track`` for why the desired
+            motion pauses meanwhile, and ``bench/results/disturbance.md`` for the measured
+            effect (push size × time × object). Measured (mass error 25 %, 2 N push for
+            0.5 s at 2.5 s, piqp): without the gate gaits started at 23 and 33 mm off, and
+            a holder whose normal force had dropped to 1 N slipped off.
+        track_dwell: How long the object must be back on track before a gait may start [s].
         termination: Which Q̇ is compared with δ: ``"achievable"`` (ours): the
             best Q̇ over (8b)+(8c) without the rate bound (8d), i.e. the quality can no
             longer be improved along the surface (a stationary point of Q, cf. the
@@ -281,6 +287,7 @@ class GaitConfig:
     start_retry_after: float = spec_field(0.2, NON_NEGATIVE)
     track_position_error: float = spec_field(0.01, POSITIVE)
     track_orientation_error: float = spec_field(0.05, POSITIVE)
+    track_velocity_error: float = spec_field(0.05, POSITIVE)
     track_dwell: float = spec_field(0.5, NON_NEGATIVE)
     termination: str = spec_field("planned", ("achievable", "planned"))
 
@@ -356,6 +363,14 @@ class TaskConfig:
         resume_delay: A controller that joins a running task
             (:meth:`~stack.controller.DualStageController.join`) holds the object where it
             is for this long before it resumes the rotation [s].
+        pause_off_track: Ours: while the object is off track (``GaitConfig.track_*``) the
+            desired motion stands still (the trajectory's clock pauses; velocities and
+            acceleration zero) and goes on from there once it is back. Without it the
+            rotation goes on while gaits are held off, the four fingers wind round with
+            the object, Q falls (from 0.0017 to −0.0078 in 2.7 s, ellipsoid, 2 N at 17 s)
+            and the first gait after the push lost the object: the gate alone dropped the
+            ellipsoid in 6 of 9 push cells, no gate in 2 of 9, gate and pause in none
+            (first measurements; ``bench/results/disturbance.md`` has the final ones).
     """
 
     lift: float = spec_field(0.011, NON_NEGATIVE)
@@ -364,6 +379,7 @@ class TaskConfig:
     rotate_delay: float = spec_field(1.5, POSITIVE)
     gaits: bool = spec_field(True)
     resume_delay: float = spec_field(0.5, POSITIVE)
+    pause_off_track: bool = spec_field(True)
 
     def __post_init__(self) -> None:
         check_fields(self)

@@ -17,7 +17,8 @@ Gait state machine (explicit, see :class:`Mode`)::
     GAIT(k) --Q̇* < δ after min_duration, or max_duration, and k in contact--> HOLD
     GAIT(k) --a holding finger loses contact--> HOLD (gait aborted, k presses back)
     GAIT(k) --the object off its trajectory (GaitConfig.track_*; ours)--> HOLD (aborted;
-        no gait starts until it has been back on track for track_dwell)  [off_track_aborts]
+        no gait starts until it has been back on track for track_dwell, and the desired
+        motion pauses while it is off: TaskConfig.pause_off_track)        [off_track_aborts]
     HOLD/GAIT --fewer than 3 fingers in contact--> LOST (all fingers press back)   [lost_episodes]
     LOST --≥ 3 in contact--> HOLD (re-grasped)                                      [regrasps]
 
@@ -134,6 +135,11 @@ class DesiredMotion:
     rotation: np.ndarray
     angular_velocity: np.ndarray
     yaw: float
+
+    def at_rest(self) -> DesiredMotion:
+        """The same pose with zero velocities and acceleration (a paused trajectory)."""
+        z = np.zeros(3)
+        return DesiredMotion(self.position, z, z.copy(), self.rotation, z.copy(), self.yaw)
 
 
 class Trajectory:
@@ -367,6 +373,10 @@ class DualStageController:
         self._no_start_until = np.full(4, -np.inf)
         #: Since when the object has been on its trajectory (GaitConfig.track_*) [s].
         self._on_track_since = 0.0
+        #: The desired motion is paused (the object was off track last tick), and the
+        #: time of the last tick [s].
+        self._paused = False
+        self._t_prev = 0.0
         self.f_solved = np.zeros(12)
         self._f_squeeze = 0.0
         self._tau_last = np.zeros(12)
@@ -574,18 +584,28 @@ class DualStageController:
         if broken is not None:
             far &= ~broken
 
-        # ---- the desired object motion and the tracking error (vision vs. trajectory)
+        # ---- the desired object motion and the tracking error (vision vs. trajectory); off
+        # track (GaitConfig.track_*) the desired motion pauses (TaskConfig.pause_off_track)
+        if self._paused:
+            self.t_manip0 += obs.t - self._t_prev  # the trajectory's clock stands still
+        self._t_prev = obs.t
         des = self.trajectory(obs.t - self.t_manip0)
+        if self._paused:
+            des = des.at_rest()
         e = np.concatenate([obs.object_pos - des.position, forces.rotation_error(R, des.rotation, check=False)])
         ep, eo = e[:3], e[3:]
-        on_track = (math.sqrt(ep.dot(ep)) <= cfg.gait.track_position_error
-                    and math.sqrt(eo.dot(eo)) <= cfg.gait.track_orientation_error)
+        ev = obs.object_linvel - des.velocity
+        g = cfg.gait
+        on_track = (math.sqrt(ep.dot(ep)) <= g.track_position_error
+                    and math.sqrt(eo.dot(eo)) <= g.track_orientation_error
+                    and math.sqrt(ev.dot(ev)) <= g.track_velocity_error)
         if not on_track:
             diag.faults |= FAULT_BITS["off_track"]
             self._on_track_since = math.inf
         elif self._on_track_since > obs.t:
             self._on_track_since = obs.t
-        settled_on_track = obs.t - self._on_track_since >= cfg.gait.track_dwell
+        self._paused = cfg.task.pause_off_track and not on_track
+        settled_on_track = obs.t - self._on_track_since >= g.track_dwell
 
         # ---- mode transitions on contact loss, a persistent QP failure, or off track
         if self.mode == Mode.GAIT:

@@ -234,17 +234,15 @@ def push_recovery(t: np.ndarray, pos_err: np.ndarray, ori_err: np.ndarray, start
         :data:`RECOVERED_POSITION_M` / :data:`RECOVERED_ORIENTATION_RAD` at the run's last
         tick and the push has ended; ``recovery_s``: time from the end of the push to the
         first tick from which they stay within for the rest of the run (0: never outside
-        after the push; ``None``: not recovered); ``max_position_error_after_m`` /
-        ``max_orientation_error_after_rad``: maxima from the push's end + ``recovery_s``
-        on (``None`` if not recovered); ``push_s`` ``[start, end]``.
+        after the push; ``None``: not recovered); ``push_s`` ``[start, end]``. (No
+        "maximum after recovery": by this definition it is just under the bound.)
     """
     end = start + duration
     during = t >= start
     out = {"push_s": [float(start), float(end)],
            "max_position_error_m": float(pos_err[during].max()) if during.any() else None,
            "max_orientation_error_rad": float(ori_err[during].max()) if during.any() else None,
-           "recovered": False, "recovery_s": None,
-           "max_position_error_after_m": None, "max_orientation_error_after_rad": None}
+           "recovered": False, "recovery_s": None}
     after = np.flatnonzero(t >= end)
     if after.size == 0:
         return out
@@ -255,8 +253,6 @@ def push_recovery(t: np.ndarray, pos_err: np.ndarray, ori_err: np.ndarray, start
     first = after[bad[-1] + 1] if bad.size else after[0]
     out["recovered"] = True
     out["recovery_s"] = float(t[first] - end) if bad.size else 0.0
-    out["max_position_error_after_m"] = float(pos_err[first:].max())
-    out["max_orientation_error_after_rad"] = float(ori_err[first:].max())
     return out
 
 
@@ -299,8 +295,9 @@ def fault_summary(s: dict, control_dt: float) -> dict:
       back toward where it last touched the object;
     - ``gait_deferrals``: gait starts taken back because the holders would have needed
       too much joint torque (``GaitConfig.start_torque_fraction``);
-    - ``off_track_ticks``: ticks with the object off its trajectory by more than
-      ``GaitConfig.track_position_error`` / ``track_orientation_error`` (no gait then).
+    - ``off_track_ticks``, ``off_track_s``: ticks (and their time [s]) with the object
+      off its trajectory (``GaitConfig.track_*``: no gait then, and by default the
+      desired motion pauses).
     """
     mode = s["mode"]
     lost = mode == int(Mode.LOST)
@@ -322,6 +319,7 @@ def fault_summary(s: dict, control_dt: float) -> dict:
         "reacquire_ticks": int(((faults & FAULT_BITS["reacquire"]) != 0).sum()),
         "gait_deferrals": int(((faults & FAULT_BITS["gait_deferred"]) != 0).sum()),
         "off_track_ticks": int(((faults & FAULT_BITS["off_track"]) != 0).sum()),
+        "off_track_s": float(((faults & FAULT_BITS["off_track"]) != 0).sum() * control_dt),
     }
 
 

@@ -58,3 +58,14 @@ def test_summary_rows_format_units():
     assert rows["controller tick p50 / p99 / max"] == "490 / 5006 / 80000 µs"
     assert rows["dropped"] == "no" and rows["tracking lost at"] == "—" and rows["gaits / aborted"] == "36 / 1"
     assert fmt(float("nan"), "mm") == "—"
+
+
+def test_summary_rows_of_a_push():
+    pushed = {"push": {"max_position_error_m": 0.035, "recovery_s": 1.7}, "off_track_s": 2.706}
+    rows = dict(summary_rows(pushed))
+    assert rows["max position error from the push on"] == "35.00 mm"
+    assert rows["recovery to 5 mm / 0.02 rad after the push (— : not recovered)"] == "1.70 s"
+    assert rows["time off track (no gaits, desired motion paused)"] == "2.71 s"
+    not_recovered = dict(summary_rows({"push": {"max_position_error_m": 0.2, "recovery_s": None}}))
+    assert not_recovered["recovery to 5 mm / 0.02 rad after the push (— : not recovered)"] == "—"
+    assert not any("push" in label for label in dict(summary_rows({"push": None})))

@@ -83,8 +83,6 @@ def test_push_recovery_by_construction():
     assert r["recovered"]
     # the last tick outside is the blip at 6.0 s: recovered from 6.01 s, 2.01 s after the push
     np.testing.assert_allclose(r["recovery_s"], 2.01, atol=1e-9)
-    assert r["max_position_error_after_m"] == 0.002
-    assert r["max_orientation_error_after_rad"] == 0.005
     assert RECOVERED_POSITION_M == 0.005 and RECOVERED_ORIENTATION_RAD == 0.02
 
 
@@ -94,7 +92,7 @@ def test_push_recovery_never_outside_and_not_recovered():
     assert calm["recovered"] and calm["recovery_s"] == 0.0
     pos[-1] = 0.01  # outside at the last tick: not recovered
     r = push_recovery(t, pos, ori, start=3.0, duration=1.0)
-    assert not r["recovered"] and r["recovery_s"] is None and r["max_position_error_after_m"] is None
+    assert not r["recovered"] and r["recovery_s"] is None
     # a push lasting past the end of the run has no recovery either
     late = push_recovery(t, np.full(t.size, 0.001), np.full(t.size, 0.001), start=9.5, duration=1.0)
     assert not late["recovered"] and late["max_position_error_m"] == 0.001

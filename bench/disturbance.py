@@ -1,0 +1,179 @@
+"""Push map (paper Fig. 9, widened): how hard and when the object can be pushed.
+
+    .venv/bin/python -m bench.disturbance                    # 2 objects × 3 pushes × 3 times × 3 variants, 40 s (≈ 35 min)
+    .venv/bin/python -m bench.disturbance --forces 2 --at 10 --objects cylinder --variants default
+    .venv/bin/python -m bench.disturbance --render-only      # rewrite the Markdown from the JSON
+
+Every cell is one :func:`stack.experiment.run_experiment` (lockstep, one process) of the
+default task with the controller's mass belief off by ``--mass-error`` (0.25, as in the
+paper's Fig. 9) and a horizontal push of ``F`` [N] along world x for ``--push-duration``
+[s] starting at ``T`` [s]. The push is on the object (MuJoCo ``xfrc_applied``), the
+controller is not told about it. Per cell, from the summary's ``push`` section
+(:func:`stack.experiment.push_recovery`): the largest position/orientation error from the
+push on, the recovery time after the push (errors back within the paper's 5 mm /
+0.02 rad for the rest of the run), whether the object was dropped (and contact-loss
+episodes), the rotation, gaits, gait aborts and deferrals, and the time off track.
+
+``--variants`` also runs every cell with parts of the controller's own push handling
+switched off, to show what each does beyond the case it was set from (default: the first
+three): ``default``; ``no pause`` (``task.pause_off_track = false``: gaits are held off
+while the object is off track, but the desired motion goes on); ``no off-track gate``
+(``gait.track_*`` = 1000: never off track, i.e. the controller without the gate); ``no
+start check`` (``gait.start_torque_fraction = 1.0``: a gait is taken back only if its
+holders would need more than the whole effort limit).
+
+Cells run ``--jobs`` at a time in separate processes (default 2 = the cores here). Writes
+``bench/results/disturbance.{md,json}`` (``--out``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import multiprocessing as mp
+import platform
+import time
+from pathlib import Path
+
+from stack.config import config_from_dict
+from stack.experiment import RECOVERED_ORIENTATION_RAD, RECOVERED_POSITION_M, ExperimentSpec, run_experiment
+from stack.plant import ObjectSpec
+
+RESULTS = Path(__file__).resolve().parent / "results"
+#: Controller overrides of the variants (``default``: none).
+VARIANTS = {
+    "default": {},
+    "no pause": {"task": {"pause_off_track": False}},
+    "no off-track gate": {"gait": {"track_position_error": 1000.0, "track_orientation_error": 1000.0,
+                                   "track_velocity_error": 1000.0}},
+    "no start check": {"gait": {"start_torque_fraction": 1.0}},
+}
+#: The variants run by default (``no start check`` only on request: it fires in 0-2 cells).
+DEFAULT_VARIANTS = ("default", "no pause", "no off-track gate")
+
+
+def cell_name(obj: str, force: float, at: float, variant: str) -> str:
+    return f"{obj}, {force:g} N at {at:g} s" + ("" if variant == "default" else f" [{variant}]")
+
+
+def run_cell(args: tuple) -> tuple[str, dict]:
+    """One cell: ``(object, force [N], start [s], variant, duration [s], push duration [s],
+    mass error)`` → (name, summary with ``wall_s``)."""
+    obj, force, at, variant, duration, push_duration, mass_error = args
+    spec = ExperimentSpec(duration=duration, controller=config_from_dict(VARIANTS[variant]),
+                          object=ObjectSpec(shape=obj), mass_error=mass_error, disturbance_n=force,
+                          disturbance_at=at, disturbance_duration=push_duration)
+    t0 = time.perf_counter()
+    s = run_experiment(spec).summary
+    s["wall_s"] = time.perf_counter() - t0
+    s["cell"] = {"object": obj, "force_n": force, "at_s": at, "variant": variant}
+    return cell_name(obj, force, at, variant), s
+
+
+def _f(v, scale: float = 1.0, nd: int = 1) -> str:
+    return "—" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v * scale:.{nd}f}"
+
+
+def _row(name: str, s: dict) -> str:
+    p = s["push"]
+    held = f"**dropped** (lost at {_f(s['first_lost_s'])} s)" if s["dropped"] else "held"
+    if not s["dropped"] and s["lost_episodes"]:
+        held += f" ({s['lost_episodes']} losses, re-grasped)"
+    rec = _f(p["recovery_s"], nd=2) if p["recovered"] else "not recovered"
+    return (f"| {name} | {held} | {_f(p['max_position_error_m'], 1e3)} | {_f(p['max_orientation_error_rad'], 1e3)} | "
+            f"{rec} | {_f(s['rotation_rad'], nd=2)} | {s['gait_count']} | {s.get('gait_aborts', 0)} | "
+            f"{s.get('gait_deferrals', 0)} | {_f(s.get('off_track_s'), nd=2)} |")
+
+
+def render(meta: dict, results: dict) -> str:
+    """The Markdown report of ``results`` (cell name → summary)."""
+    head = ("| cell | held | max pos err from the push [mm] | max ori err [mrad] | recovery after the push [s] | "
+            "rotation [rad] | gaits | gait aborts | gait deferrals | off track [s] |")
+    lines = [
+        f"# Push map ({meta['duration']:.0f} s runs, mass error {meta['mass_error']:.0%})", "",
+        f"Machine: {meta['machine']}, {meta['cores']} cores, Python {meta['python']}; {meta['jobs']} runs in "
+        f"parallel; {meta['when']}. Command: `.venv/bin/python -m bench.disturbance` (module doc: what a cell is).",
+        f"Each cell: the default task (0.5 kg, rotation 0.2 rad/s with gaits), the controller believing the mass "
+        f"{meta['mass_error']:.0%} off, a push of F along world x for {meta['push_duration']:g} s from T. "
+        f"'Recovery': time from the push's end until position and orientation errors stay within "
+        f"{RECOVERED_POSITION_M * 1e3:g} mm / {RECOVERED_ORIENTATION_RAD:g} rad (the paper's targets) for the "
+        "rest of the run. 'Off track': time the object was more than 10 mm / 0.05 rad / 0.05 m/s off its "
+        "trajectory (no gaits then, the desired motion paused). Paper (Fig. 9): a 2 N push, errors recover.", ""]
+    for variant in meta["variants"]:
+        cells = [n for n in meta["cells"] if results[n]["cell"]["variant"] == variant]
+        if variant != "default":
+            lines += [f"The same cells, {variant} ({_VARIANT_NOTES[variant]}):", ""]
+        lines += [head, "|---|---|---|---|---|---|---|---|---|---|"]
+        lines += [_row(n, results[n]) for n in cells]
+        lines += ["", _tally([results[n] for n in cells]), ""]
+    return "\n".join(lines) + "\n"
+
+
+_VARIANT_NOTES = {
+    "no pause": "`task.pause_off_track = false`: gaits are gated as by default, but the desired motion goes on "
+                "while the object is off track",
+    "no start check": "`gait.start_torque_fraction = 1.0`: a gait is taken back only if its holders would need "
+                      "more than the whole effort limit; the default 0.5 takes it back above half",
+    "no off-track gate": "`gait.track_position_error`, `track_orientation_error`, `track_velocity_error` = 1000: "
+                         "never off track, gaits start and run whatever the tracking error and the desired motion "
+                         "never pauses (the controller before the gate)",
+}
+
+
+def _tally(runs: list[dict]) -> str:
+    held = [s for s in runs if not s["dropped"]]
+    rec = [s for s in held if s["push"]["recovered"]]
+    times = sorted(s["push"]["recovery_s"] for s in rec)
+    worst = f"; recovery at most {times[-1]:.2f} s" if times else ""
+    return f"Held {len(held)} of {len(runs)}; recovered {len(rec)} of {len(runs)}{worst}."
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--objects", nargs="+", default=["cylinder", "ellipsoid"], choices=["cylinder", "ellipsoid"])
+    p.add_argument("--forces", nargs="+", type=float, default=[2.0, 3.0, 4.0], help="push magnitudes [N]")
+    p.add_argument("--at", nargs="+", type=float, default=[6.0, 17.0, 28.0], help="push start times [s]")
+    p.add_argument("--push-duration", type=float, default=1.0, help="[s]")
+    p.add_argument("--mass-error", type=float, default=0.25)
+    p.add_argument("--duration", type=float, default=40.0, help="simulated time per cell [s]")
+    p.add_argument("--variants", nargs="+", default=list(DEFAULT_VARIANTS), choices=list(VARIANTS),
+                   help="controller variants to run every cell with (module doc)")
+    p.add_argument("--jobs", type=int, default=2)
+    p.add_argument("--out", type=Path, default=RESULTS / "disturbance.md")
+    p.add_argument("--render-only", action="store_true", help="rewrite OUT from the JSON next to it")
+    a = p.parse_args(argv)
+    out_json = a.out.with_suffix(".json")
+    if a.render_only:
+        if not out_json.is_file():
+            p.error(f"--render-only: {out_json} does not exist (run without --render-only first)")
+        data = json.loads(out_json.read_text())
+        meta = data.pop("_meta")
+    else:
+        if a.jobs < 1:
+            p.error("--jobs must be >= 1")
+        if not all(f > 0 for f in a.forces) or a.push_duration <= 0:
+            p.error("--forces and --push-duration must be > 0")
+        late = [t for t in a.at if t + a.push_duration >= a.duration]
+        if late:
+            p.error(f"pushes at {late} s do not end before the run does ({a.duration:g} s)")
+        variants = list(dict.fromkeys(a.variants))
+        cells = [(o, f, t, v, a.duration, a.push_duration, a.mass_error)
+                 for v in variants for o in a.objects for f in a.forces for t in a.at]
+        with mp.Pool(min(a.jobs, len(cells))) as pool:
+            done = pool.map(run_cell, cells)
+        data = dict(done)
+        meta = {"duration": a.duration, "mass_error": a.mass_error, "push_duration": a.push_duration,
+                "jobs": a.jobs, "variants": variants, "cells": [n for n, _ in done],
+                "machine": platform.processor() or platform.machine(), "cores": mp.cpu_count(),
+                "python": platform.python_version(), "when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+        a.out.parent.mkdir(parents=True, exist_ok=True)
+        out_json.write_text(json.dumps({"_meta": meta, **data}, indent=1, default=float) + "\n")
+    text = render(meta, data)
+    a.out.write_text(text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
