@@ -368,9 +368,11 @@ class TaskConfig:
             acceleration zero) and goes on from there once it is back. Without it the
             rotation goes on while gaits are held off, the four fingers wind round with
             the object, Q falls (from 0.0017 to −0.0078 in 2.7 s, ellipsoid, 2 N at 17 s)
-            and the first gait after the push lost the object: the gate alone dropped the
-            ellipsoid in 6 of 9 push cells, no gate in 2 of 9, gate and pause in none
-            (first measurements; ``bench/results/disturbance.md`` has the final ones).
+            and the first gait after the push lost the object. Push map
+            (``bench/results/disturbance.md``, 18 pushes of 2-4 N, mass error 25 %): gate
+            and pause held all 18, the gate without the pause 11 (the ellipsoid 2 of 9),
+            no gate 15. The pause costs the rotation the time off track (6.8-6.9 rad in
+            40 s instead of 7.6 with a push).
     """
 
     lift: float = spec_field(0.011, NON_NEGATIVE)
