@@ -30,12 +30,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import multiprocessing as mp
-import platform
 import time
 from pathlib import Path
 
+from bench.reproduce import fmt, machine_meta
 from stack.config import config_from_dict
 from stack.experiment import RECOVERED_ORIENTATION_RAD, RECOVERED_POSITION_M, ExperimentSpec, run_experiment
 from stack.plant import ObjectSpec
@@ -71,19 +70,15 @@ def run_cell(args: tuple) -> tuple[str, dict]:
     return cell_name(obj, force, at, variant), s
 
 
-def _f(v, scale: float = 1.0, nd: int = 1) -> str:
-    return "—" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v * scale:.{nd}f}"
-
-
 def _row(name: str, s: dict) -> str:
     p = s["push"]
-    held = f"**dropped** (lost at {_f(s['first_lost_s'])} s)" if s["dropped"] else "held"
+    held = f"**dropped** (lost at {fmt(s['first_lost_s'])} s)" if s["dropped"] else "held"
     if not s["dropped"] and s["lost_episodes"]:
         held += f" ({s['lost_episodes']} losses, re-grasped)"
-    rec = _f(p["recovery_s"], nd=2) if p["recovered"] else "not recovered"
-    return (f"| {name} | {held} | {_f(p['max_position_error_m'], 1e3)} | {_f(p['max_orientation_error_rad'], 1e3)} | "
-            f"{rec} | {_f(s['rotation_rad'], nd=2)} | {s['gait_count']} | {s.get('gait_aborts', 0)} | "
-            f"{s.get('gait_deferrals', 0)} | {_f(s.get('off_track_s'), nd=2)} |")
+    rec = fmt(p["recovery_s"], nd=2) if p["recovered"] else "not recovered"
+    return (f"| {name} | {held} | {fmt(p['max_position_error_m'], 1e3)} | {fmt(p['max_orientation_error_rad'], 1e3)} | "
+            f"{rec} | {fmt(s['rotation_rad'], nd=2)} | {s['gait_count']} | {s.get('gait_aborts', 0)} | "
+            f"{s.get('gait_deferrals', 0)} | {fmt(s.get('off_track_s'), nd=2)} |")
 
 
 def render(meta: dict, results: dict) -> str:
@@ -165,8 +160,7 @@ def main(argv: list[str] | None = None) -> int:
         data = dict(done)
         meta = {"duration": a.duration, "mass_error": a.mass_error, "push_duration": a.push_duration,
                 "jobs": a.jobs, "variants": variants, "cells": [n for n, _ in done],
-                "machine": platform.processor() or platform.machine(), "cores": mp.cpu_count(),
-                "python": platform.python_version(), "when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+                **machine_meta()}
         a.out.parent.mkdir(parents=True, exist_ok=True)
         out_json.write_text(json.dumps({"_meta": meta, **data}, indent=1, default=float) + "\n")
     text = render(meta, data)

@@ -50,14 +50,20 @@ def _one(args):
     return name, s
 
 
-def _fmt(v, scale=1.0, nd=1, unit=""):
+def machine_meta() -> dict:
+    """Where and when a results file was measured (machine, cores, Python, UTC time)."""
+    return {"machine": platform.processor() or platform.machine(), "cores": mp.cpu_count(),
+            "python": platform.python_version(), "when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+
+
+def fmt(v, scale=1.0, nd=1, unit=""):
     return "—" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v * scale:.{nd}f}{unit}"
 
 
 def _err(s: dict, key: str) -> str:
     """A max-error cell [mm or mrad]: '—' for a dropped run, whose object may have fallen
     off the table (the max over the whole run is then meaningless)."""
-    return "— (dropped)" if s["dropped"] else _fmt(s[key], 1e3)
+    return "— (dropped)" if s["dropped"] else fmt(s[key], 1e3)
 
 
 def render(meta: dict, results: list, extra: dict) -> str:
@@ -85,12 +91,12 @@ def render(meta: dict, results: list, extra: dict) -> str:
     ]
     for name, s in results:
         lines.append(
-            f"| {name} | {_fmt(s['rotation_tracked_rad'], nd=2)} / {_fmt(s['rotation_rad'], nd=2)} | "
-            f"{'**yes** at ' + _fmt(s['first_lost_s']) + ' s' if s['dropped'] else 'no'} | "
+            f"| {name} | {fmt(s['rotation_tracked_rad'], nd=2)} / {fmt(s['rotation_rad'], nd=2)} | "
+            f"{'**yes** at ' + fmt(s['first_lost_s']) + ' s' if s['dropped'] else 'no'} | "
             f"{_err(s, 'max_position_error_m')} | {_err(s, 'max_orientation_error_rad')} | "
-            f"{s['gait_count']} | {_fmt(s['qdot_positive_fraction'], nd=3)} | "
-            f"{_fmt(s['quality_gain_mean'], 1e4, 2, ' e-4')} | {_fmt(s['quality_gain_positive_fraction'], nd=2)} | "
-            f"{_fmt(s['own_quality_gain_positive_fraction'], nd=2)} | {s['tick_us']['p50']:.0f} / {s['tick_us']['p99']:.0f} "
+            f"{s['gait_count']} | {fmt(s['qdot_positive_fraction'], nd=3)} | "
+            f"{fmt(s['quality_gain_mean'], 1e4, 2, ' e-4')} | {fmt(s['quality_gain_positive_fraction'], nd=2)} | "
+            f"{fmt(s['own_quality_gain_positive_fraction'], nd=2)} | {s['tick_us']['p50']:.0f} / {s['tick_us']['p99']:.0f} "
             f"({s['tick_cpu_us']['p99']:.0f}) |")
     lines.append("")
     pushed = [(name, s) for name, s in results if s.get("push")]
@@ -103,10 +109,10 @@ def render(meta: dict, results: list, extra: dict) -> str:
                   "contact-loss episodes | off track [s] |", "|---|---|---|---|---|---|"]
         for name, s in pushed:
             p = s["push"]
-            rec = _fmt(p["recovery_s"], nd=2) if p["recovered"] else "not recovered"
+            rec = fmt(p["recovery_s"], nd=2) if p["recovered"] else "not recovered"
             lines.append(f"| {name} | {p['push_s'][0]:g}–{p['push_s'][1]:g} | "
-                         f"{_fmt(p['max_position_error_m'], 1e3)} / {_fmt(p['max_orientation_error_rad'], 1e3)} | "
-                         f"{rec} | {s['lost_episodes']} | {_fmt(s.get('off_track_s'), nd=2)} |")
+                         f"{fmt(p['max_position_error_m'], 1e3)} / {fmt(p['max_orientation_error_rad'], 1e3)} | "
+                         f"{rec} | {s['lost_episodes']} | {fmt(s.get('off_track_s'), nd=2)} |")
         lines.append("")
     if extra:
         lines += [f"Robustness over solvers (the same row with {', '.join(solvers)}; the closed loop is chaotic, "
@@ -117,9 +123,9 @@ def render(meta: dict, results: list, extra: dict) -> str:
         for name, s in varied:
             cells = [s] + [extra[f"{name} [{solver}]"] for solver in solvers[1:]]
             lines.append(f"| {name} | " + " | ".join(
-                "**dropped** at " + _fmt(c['first_lost_s']) + " s" if c["dropped"] else
-                "held" + (f" (lost at {_fmt(c['first_lost_s'])} s, re-grasped)" if c["first_lost_s"] else "")
-                + f", {_fmt(c['max_position_error_m'], 1e3)} mm" for c in cells) + " |")
+                "**dropped** at " + fmt(c['first_lost_s']) + " s" if c["dropped"] else
+                "held" + (f" (lost at {fmt(c['first_lost_s'])} s, re-grasped)" if c["first_lost_s"] else "")
+                + f", {fmt(c['max_position_error_m'], 1e3)} mm" for c in cells) + " |")
         runs = list(extra.values()) + [s for _, s in varied]
         dropped = sorted([n for n, c in extra.items() if c["dropped"]]
                          + [f"{n} [{solvers[0]}]" for n, c in varied if c["dropped"]])
@@ -167,8 +173,7 @@ def main() -> int:
         results = all_results[:len(jobs)]
         extra = dict(all_results[len(jobs):])
         meta = {"duration": a.duration, "jobs": a.jobs, "solvers": a.solvers, "rows": [n for n, _ in results],
-                "machine": platform.processor() or platform.machine(), "cores": mp.cpu_count(),
-                "python": platform.python_version(), "when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+                **machine_meta()}
         out_json.write_text(json.dumps({"_meta": meta, **dict(all_results)}, indent=1, default=float) + "\n")
     text = render(meta, results, extra)
     a.out.write_text(text)

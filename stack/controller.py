@@ -593,8 +593,8 @@ class DualStageController:
         if self._paused:
             des = des.at_rest()
         e = np.concatenate([obs.object_pos - des.position, forces.rotation_error(R, des.rotation, check=False)])
-        ep, eo = e[:3], e[3:]
-        ev = obs.object_linvel - des.velocity
+        e_dot = np.concatenate([obs.object_linvel - des.velocity, obs.object_angvel - des.angular_velocity])
+        ep, eo, ev = e[:3], e[3:], e_dot[:3]
         g = cfg.gait
         on_track = (math.sqrt(ep.dot(ep)) <= g.track_position_error
                     and math.sqrt(eo.dot(eo)) <= g.track_orientation_error
@@ -731,7 +731,6 @@ class DualStageController:
         t_qp0 = time.perf_counter()
         diag.desired = des
         self._desired_last = des
-        e_dot = np.concatenate([obs.object_linvel - des.velocity, obs.object_angvel - des.angular_velocity])
         diag.pose_error = e
         W_des = self.impedance.desired_wrench(e, e_dot, cfg.control_dt, cfg.impedance.mass_estimate,
                                               des.acceleration, check=False)

@@ -305,6 +305,7 @@ def fault_summary(s: dict, control_dt: float) -> dict:
     n = len(mode)
     faults = s.get("faults", np.zeros(n, int))
     hold = (faults & FAULT_BITS["fallback_hold"]) != 0
+    off_track = int(((faults & FAULT_BITS["off_track"]) != 0).sum())
     return {
         "lost_episodes": len(lost_runs),
         "regrasps": int(sum(e < n and mode[e] == int(Mode.HOLD) for _, e in lost_runs)),
@@ -318,8 +319,8 @@ def fault_summary(s: dict, control_dt: float) -> dict:
         "kinematics_faults": int(((faults & FAULT_BITS["kinematics_fault"]) != 0).sum()),
         "reacquire_ticks": int(((faults & FAULT_BITS["reacquire"]) != 0).sum()),
         "gait_deferrals": int(((faults & FAULT_BITS["gait_deferred"]) != 0).sum()),
-        "off_track_ticks": int(((faults & FAULT_BITS["off_track"]) != 0).sum()),
-        "off_track_s": float(((faults & FAULT_BITS["off_track"]) != 0).sum() * control_dt),
+        "off_track_ticks": off_track,
+        "off_track_s": off_track * control_dt,
     }
 
 
