@@ -410,16 +410,19 @@ class DualStageController:
         force = np.asarray(tac.normal_force, dtype=float)
         in_contact = np.asarray(tac.in_contact, bool) & (force > self.config.force.contact_threshold)
         last = self.last_normals
-        for k, touching in enumerate(in_contact.tolist()):
-            if touching:
-                u = kin.tip_rotations[k] @ tac.location[k]
-                u = u / math.sqrt(u.dot(u))  # == u / np.linalg.norm(u)
-                last[k] = -u
-            elif math.isnan(last[k, 0]):
-                # never touched: assume the surface faces the tip from the object's axis
-                d = kin.tip_positions[k] - obs.object_pos
-                d[2] = 0.0
-                last[k] = d / max(np.linalg.norm(d), 1e-9)
+        # touching fingers: the outward normal is minus the tactile location in the world,
+        # u / ‖u‖ with u = R_tip · location (batched: bit for bit the per-finger products)
+        u = np.matmul(kin.tip_rotations, np.asarray(tac.location, dtype=float)[:, :, None])
+        uu = np.matmul(u.transpose(0, 2, 1), u)[:, :, 0]  # (4, 1): u·u
+        np.copyto(last, -(u[:, :, 0] / np.sqrt(np.where(in_contact[:, None], uu, 1.0))),
+                  where=in_contact[:, None])
+        if not in_contact.all():
+            for k in range(4):
+                if not in_contact[k] and math.isnan(last[k, 0]):
+                    # never touched: assume the surface faces the tip from the object's axis
+                    d = kin.tip_positions[k] - obs.object_pos
+                    d[2] = 0.0
+                    last[k] = d / max(np.linalg.norm(d), 1e-9)
         normals = last.copy()
         points = kin.tip_positions - r * normals
         jac = kin.point_jacobians(points)
@@ -676,7 +679,7 @@ class DualStageController:
             diag.qdot_des = qdot_des
             times["lp"] = time.perf_counter() - t_lp0
         elif self.mode == Mode.GAIT:
-            p_static = np.delete(c.points, b, axis=0)
+            p_static = c.points[quality.OTHER_FINGERS[b]]  # the three static contacts
             a = c.jacobians[b].T @ c.normals[b]
             try:
                 coef = quality.quality_rate_coefficients(
@@ -747,11 +750,13 @@ class DualStageController:
         self.f_prev = f_star
         diag.forces = f_star
         times["qp"] = time.perf_counter() - t_qp0
-        for k in range(4):
+        # τ = J_hᵀ f* + N(q) (Sec. 5, joint-level torque control) for the active fingers:
+        # one batched product, bit for bit the per-finger J_kᵀ f*_k
+        jtf = np.matmul(c.jacobians.transpose(0, 2, 1), f_star.reshape(4, 3, 1)).reshape(12)
+        np.add(tau, jtf, out=tau, where=np.repeat(active, 3))
+        for k in ([] if active.all() else np.flatnonzero(~active).tolist()):
             sl = slice(3 * k, 3 * k + 3)
-            if active[k]:
-                tau[sl] += c.jacobians[k].T @ f_star[sl]  # τ = J_hᵀ f* + N(q)
-            elif self.mode == Mode.GAIT and k == self.breaking:
+            if self.mode == Mode.GAIT and k == self.breaking:
                 continue
             elif far[k]:
                 self._reacquire(obs, kin, c, R, k, qdot[k], tau, diag)

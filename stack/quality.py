@@ -562,6 +562,10 @@ def _remaining_qualities(rows) -> list[float]:
     return out
 
 
+#: Index lists of the three other fingers, per finger (read-only).
+OTHER_FINGERS = _OTHERS
+OTHER_FINGERS.setflags(write=False)
+
 #: ``_OTHERS`` as Python tuples (index lists of the three other fingers).
 _OTHERS_ROWS = tuple(tuple(int(i) for i in row) for row in _OTHERS)
 

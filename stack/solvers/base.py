@@ -124,7 +124,7 @@ class _Backend(abc.ABC):
                   message: str = "") -> Solution:
         """The :class:`Solution` of a solve: without ``x`` (or when infeasible) no
         objective and violation; otherwise ``problem.objective(x)`` and
-        ``problem.violation(x)``. A non-finite ``x`` is dropped; a ``"solved"`` one becomes
+        ``problem.violation(x)``, computed when first read. A non-finite ``x`` is dropped; a ``"solved"`` one becomes
         status ``"error"``."""
         if x is not None and not np.isfinite(x).all():
             x = None
@@ -134,9 +134,8 @@ class _Backend(abc.ABC):
         if x is None or status in ("infeasible", "invalid"):
             return Solution(x=None, status=status, solver=self.name, iterations=iterations,
                             solve_time_s=elapsed, message=message)
-        return Solution(x=x, status=status, solver=self.name, objective=problem.objective(x),
-                        violation=problem.violation(x), iterations=iterations,
-                        solve_time_s=elapsed, message=message)
+        return Solution(x=x, status=status, solver=self.name, iterations=iterations,
+                        solve_time_s=elapsed, message=message, problem=problem)
 
 
 class LPSolver(_Backend):

@@ -172,30 +172,76 @@ class BoxQP:
         return _box_violation(np.asarray(x, dtype=float), self.lb, self.ub)
 
 
-@dataclass(frozen=True)
 class Solution:
-    """What a backend returns.
+    """What a backend returns (read-only after construction).
 
     Attributes:
         x: Primal solution (a copy owned by the caller), or ``None`` if none was found.
-        status: ``"solved"``, ``"infeasible"``, ``"max_iter"`` or ``"error"``.
+        status: ``"solved"``, ``"infeasible"``, ``"max_iter"``, ``"error"`` or ``"invalid"``.
         solver: Backend name.
         objective: Objective value at ``x`` (problem's own convention), NaN without x.
         violation: Largest constraint violation of ``x``, NaN without x.
         iterations: Iterations reported by the backend (0 for closed-form methods).
         solve_time_s: Wall time of the backend call [s] (update + solve + copy).
         message: Backend-specific detail for errors.
+
+    ``objective`` and ``violation`` are either given or, with ``problem``, computed from
+    ``problem.objective(x)`` / ``problem.violation(x)`` on first access, at the ``x`` the
+    backend returned (a private copy: changing ``x`` in place does not change them). The
+    per-tick path never reads them, so it does not pay for them (≈ 20 µs per solve on
+    this VM). The problem must not be changed in place before they are read (the
+    builders make fresh arrays every tick).
     """
 
-    x: np.ndarray | None
-    status: str
-    solver: str
-    objective: float = float("nan")
-    violation: float = float("nan")
-    iterations: int = 0
-    solve_time_s: float = 0.0
-    message: str = ""
+    __slots__ = ("x", "status", "solver", "_objective", "_violation", "iterations",
+                 "solve_time_s", "message", "_problem", "_x0")
+
+    def __init__(self, x: np.ndarray | None, status: str, solver: str,
+                 objective: float = float("nan"), violation: float = float("nan"),
+                 iterations: int = 0, solve_time_s: float = 0.0, message: str = "",
+                 problem: LinearProgram | BoxQP | None = None) -> None:
+        if problem is not None and x is None:
+            raise ValueError("Solution: residuals from a problem need an x")
+        put = object.__setattr__
+        put(self, "x", x)
+        put(self, "status", status)
+        put(self, "solver", solver)
+        put(self, "_objective", objective)
+        put(self, "_violation", violation)
+        put(self, "iterations", iterations)
+        put(self, "solve_time_s", solve_time_s)
+        put(self, "message", message)
+        put(self, "_problem", problem)
+        put(self, "_x0", None if problem is None else x.copy())
+
+    def __setattr__(self, name: str, value) -> None:
+        raise AttributeError(f"Solution is read-only (cannot set {name!r})")
+
+    def _residuals(self) -> None:
+        problem, x = self._problem, self._x0
+        object.__setattr__(self, "_objective", problem.objective(x))
+        object.__setattr__(self, "_violation", problem.violation(x))
+        object.__setattr__(self, "_problem", None)
+        object.__setattr__(self, "_x0", None)
+
+    @property
+    def objective(self) -> float:
+        if self._problem is not None:
+            self._residuals()
+        return self._objective
+
+    @property
+    def violation(self) -> float:
+        if self._problem is not None:
+            self._residuals()
+        return self._violation
 
     @property
     def success(self) -> bool:
         return self.status == "solved" and self.x is not None
+
+    def __repr__(self) -> str:
+        return (f"Solution(status={self.status!r}, solver={self.solver!r}, "
+                f"objective={self.objective!r}, violation={self.violation!r}, "
+                f"iterations={self.iterations}, solve_time_s={self.solve_time_s!r}, "
+                f"message={self.message!r}, x={self.x!r})")
