@@ -3,11 +3,13 @@
     .venv/bin/python -m bench.disturbance                    # 2 objects × 3 pushes × 3 times × 3 variants, 40 s (≈ 35 min)
     .venv/bin/python -m bench.disturbance --forces 2 --at 10 --objects cylinder --variants default
     .venv/bin/python -m bench.disturbance --render-only      # rewrite the Markdown from the JSON
+    .venv/bin/python -m bench.disturbance --directions +x -x +y -y +z -z --forces 3 --at 17 \
+        --variants default --out bench/results/disturbance_directions.md   # push directions (≈ 8 min)
 
 Every cell is one :func:`stack.experiment.run_experiment` (lockstep, one process) of the
 default task with the controller's mass belief off by ``--mass-error`` (0.25, as in the
-paper's Fig. 9) and a horizontal push of ``F`` [N] along world x for ``--push-duration``
-[s] starting at ``T`` [s]. The push is on the object (MuJoCo ``xfrc_applied``), the
+paper's Fig. 9) and a push of ``F`` [N] along a world axis (``--directions``, default +x,
+horizontal) for ``--push-duration`` [s] starting at ``T`` [s]. The push is on the object (MuJoCo ``xfrc_applied``), the
 controller is not told about it. Per cell, from the summary's ``push`` section
 (:func:`stack.experiment.push_recovery`): the largest position/orientation error from the
 push on, the recovery time after the push (errors back within the paper's 5 mm /
@@ -48,26 +50,33 @@ VARIANTS = {
                                    "track_velocity_error": 1000.0}},
     "no start check": {"gait": {"start_torque_fraction": 1.0}},
 }
+#: Push directions by name (world frame; z is up, so -z pushes the object down).
+DIRECTIONS = {"+x": (1.0, 0.0, 0.0), "-x": (-1.0, 0.0, 0.0), "+y": (0.0, 1.0, 0.0), "-y": (0.0, -1.0, 0.0),
+              "+z": (0.0, 0.0, 1.0), "-z": (0.0, 0.0, -1.0)}
 #: The variants run by default (``no start check`` only on request: it fires in 0-2 cells).
 DEFAULT_VARIANTS = ("default", "no pause", "no off-track gate")
 
 
-def cell_name(obj: str, force: float, at: float, variant: str) -> str:
-    return f"{obj}, {force:g} N at {at:g} s" + ("" if variant == "default" else f" [{variant}]")
+def cell_name(obj: str, force: float, at: float, variant: str, direction: str = "+x") -> str:
+    """``"cylinder, 2 N at 6 s"``, with ``" along -y"`` for a push not along +x and the
+    variant in brackets if not the default."""
+    return (f"{obj}, {force:g} N" + ("" if direction == "+x" else f" along {direction}") + f" at {at:g} s"
+            + ("" if variant == "default" else f" [{variant}]"))
 
 
 def run_cell(args: tuple) -> tuple[str, dict]:
-    """One cell: ``(object, force [N], start [s], variant, duration [s], push duration [s],
-    mass error)`` → (name, summary with ``wall_s``)."""
-    obj, force, at, variant, duration, push_duration, mass_error = args
+    """One cell: ``(object, force [N], start [s], direction name, variant, duration [s],
+    push duration [s], mass error)`` → (name, summary with ``wall_s``)."""
+    obj, force, at, direction, variant, duration, push_duration, mass_error = args
     spec = ExperimentSpec(duration=duration, controller=config_from_dict(VARIANTS[variant]),
                           object=ObjectSpec(shape=obj), mass_error=mass_error, disturbance_n=force,
+                          disturbance_direction=DIRECTIONS[direction],
                           disturbance_at=at, disturbance_duration=push_duration)
     t0 = time.perf_counter()
     s = run_experiment(spec).summary
     s["wall_s"] = time.perf_counter() - t0
-    s["cell"] = {"object": obj, "force_n": force, "at_s": at, "variant": variant}
-    return cell_name(obj, force, at, variant), s
+    s["cell"] = {"object": obj, "force_n": force, "at_s": at, "direction": direction, "variant": variant}
+    return cell_name(obj, force, at, variant, direction), s
 
 
 def _row(name: str, s: dict) -> str:
@@ -90,7 +99,8 @@ def render(meta: dict, results: dict) -> str:
         f"Machine: {meta['machine']}, {meta['cores']} cores, Python {meta['python']}; {meta['jobs']} runs in "
         f"parallel; {meta['when']}. Command: `.venv/bin/python -m bench.disturbance` (module doc: what a cell is).",
         f"Each cell: the default task (0.5 kg, rotation 0.2 rad/s with gaits), the controller believing the mass "
-        f"{meta['mass_error']:.0%} off, a push of F along world x for {meta['push_duration']:g} s from T. "
+        f"{meta['mass_error']:.0%} off, a push of F along world "
+        f"{', '.join(meta.get('directions', ['+x']))} (z up) for {meta['push_duration']:g} s from T. "
         f"'Recovery': time from the push's end until position and orientation errors stay within "
         f"{RECOVERED_POSITION_M * 1e3:g} mm / {RECOVERED_ORIENTATION_RAD:g} rad (the paper's targets) for the "
         "rest of the run. 'Off track': time the object was more than 10 mm / 0.05 rad / 0.05 m/s off its "
@@ -129,6 +139,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--objects", nargs="+", default=["cylinder", "ellipsoid"], choices=["cylinder", "ellipsoid"])
     p.add_argument("--forces", nargs="+", type=float, default=[2.0, 3.0, 4.0], help="push magnitudes [N]")
     p.add_argument("--at", nargs="+", type=float, default=[6.0, 17.0, 28.0], help="push start times [s]")
+    p.add_argument("--directions", nargs="+", default=["+x"], choices=list(DIRECTIONS),
+                   help="push directions (world frame, z up)")
     p.add_argument("--push-duration", type=float, default=1.0, help="[s]")
     p.add_argument("--mass-error", type=float, default=0.25)
     p.add_argument("--duration", type=float, default=40.0, help="simulated time per cell [s]")
@@ -153,13 +165,14 @@ def main(argv: list[str] | None = None) -> int:
         if late:
             p.error(f"pushes at {late} s do not end before the run does ({a.duration:g} s)")
         variants = list(dict.fromkeys(a.variants))
-        cells = [(o, f, t, v, a.duration, a.push_duration, a.mass_error)
-                 for v in variants for o in a.objects for f in a.forces for t in a.at]
+        directions = list(dict.fromkeys(a.directions))
+        cells = [(o, f, t, d, v, a.duration, a.push_duration, a.mass_error)
+                 for v in variants for o in a.objects for d in directions for f in a.forces for t in a.at]
         with mp.Pool(min(a.jobs, len(cells))) as pool:
             done = pool.map(run_cell, cells)
         data = dict(done)
         meta = {"duration": a.duration, "mass_error": a.mass_error, "push_duration": a.push_duration,
-                "jobs": a.jobs, "variants": variants, "cells": [n for n, _ in done],
+                "jobs": a.jobs, "variants": variants, "directions": directions, "cells": [n for n, _ in done],
                 **machine_meta()}
         a.out.parent.mkdir(parents=True, exist_ok=True)
         out_json.write_text(json.dumps({"_meta": meta, **data}, indent=1, default=float) + "\n")

@@ -150,8 +150,8 @@ def build_spec(args: argparse.Namespace):
         with open(args.scenario, "rb") as fh:
             scen = tomllib.load(fh)
     known = {"object", "radius", "height", "semi_axes", "mass", "friction", "omega", "lift", "duration",
-             "gaits", "solver", "mass_error", "disturbance", "disturbance_at", "disturbance_duration",
-             "seed", "controller"}
+             "gaits", "solver", "mass_error", "disturbance", "disturbance_direction", "disturbance_at",
+             "disturbance_duration", "seed", "controller"}
     unknown = sorted(set(scen) - known)
     if unknown:
         raise ConfigError(f"scenario {args.scenario}: unknown key(s) {unknown}; valid: {sorted(known)}")
@@ -160,7 +160,9 @@ def build_spec(args: argparse.Namespace):
         "semi_axes": tuple(args.semi_axes) if args.semi_axes else None, "mass": args.mass,
         "friction": args.friction, "omega": args.omega, "lift": args.lift, "duration": args.duration,
         "gaits": False if args.no_gaits else None, "solver": args.solver, "mass_error": args.mass_error,
-        "disturbance": args.disturbance, "disturbance_at": args.disturbance_at,
+        "disturbance": args.disturbance,
+        "disturbance_direction": tuple(args.disturbance_direction) if args.disturbance_direction else None,
+        "disturbance_at": args.disturbance_at,
         "disturbance_duration": args.disturbance_duration, "seed": args.seed,
     }
     v = {**scen, **{k: x for k, x in cli.items() if x is not None}}
@@ -182,6 +184,7 @@ def build_spec(args: argparse.Namespace):
         obj_kwargs["semi_axes"] = tuple(v["semi_axes"])
     spec_kwargs = {"object": ObjectSpec(**obj_kwargs), "controller": cc}
     for key, field in (("duration", "duration"), ("mass_error", "mass_error"), ("disturbance", "disturbance_n"),
+                       ("disturbance_direction", "disturbance_direction"),
                        ("disturbance_at", "disturbance_at"), ("disturbance_duration", "disturbance_duration"),
                        ("seed", "seed")):
         if key in v:

@@ -36,6 +36,8 @@ RUN_OPTIONS: tuple[tuple[str, dict], ...] = (
     ("--solver", dict(choices=["proxsuite", "piqp", "exact"])),
     ("--mass-error", dict(type=float, help="controller's mass belief off by FRAC")),
     ("--disturbance", dict(type=float, help="push on the object [N]")),
+    ("--disturbance-direction", dict(type=float, nargs=3, metavar=("X", "Y", "Z"),
+                                     help="push direction in the world frame (normalised; default 1 0 0)")),
     ("--disturbance-at", dict(type=float, help="push start [s]")),
     ("--disturbance-duration", dict(type=float, help="push duration [s]")),
     ("--seed", dict(type=int)),

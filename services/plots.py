@@ -244,6 +244,8 @@ def plot_quality(summary: dict, s: dict, path: Path) -> Path:
 
 def plot_disturbance(summary: dict, s: dict, spec: dict, path: Path) -> Path | None:
     """Paper Fig. 9: position error around the push (or through the run with a mass error)."""
+    from stack.experiment import direction_label
+
     push = disturbance_window(summary, spec)
     mass_error = float(summary.get("mass_error", 0.0) or 0.0)
     if push is None and mass_error == 0.0:
@@ -263,7 +265,8 @@ def plot_disturbance(summary: dict, s: dict, spec: dict, path: Path) -> Path | N
         ax.plot(t[w], np.linalg.norm(comp, axis=1), color="k", lw=1.0, label="norm")
         if push is not None:
             ax.axvspan(push[0], push[0] + push[1], color="red", alpha=0.12, lw=0,
-                       label=f"push {summary.get('disturbance_n', 0):g} N along x")
+                       label=f"push {summary.get('disturbance_n', 0):g} N along "
+                             f"{direction_label(summary.get('disturbance_direction'))}")
         ax.axhline(0, color="grey", lw=0.5)
         ax.grid(alpha=0.3)
         _headroom(ax)
@@ -273,7 +276,8 @@ def plot_disturbance(summary: dict, s: dict, spec: dict, path: Path) -> Path | N
     a2.set_xlabel("time [s]")
     what = []
     if push is not None:
-        what.append(f"push {summary.get('disturbance_n', 0):g} N at {push[0]:g} s for {push[1]:g} s")
+        what.append(f"push {summary.get('disturbance_n', 0):g} N along "
+                    f"{direction_label(summary.get('disturbance_direction'))} at {push[0]:g} s for {push[1]:g} s")
     if mass_error:
         what.append(f"mass belief off by {100 * mass_error:+.0f} %")
     a1.set_title(f"Disturbance response (Fig. 9): {', '.join(what)} — {summary.get('object', '?')}", fontsize=10)

@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 #: Rows of the summary table: (label, summary key path, format). Formats: "mm", "mrad",
-#: "s", "rad", "pct", "us", "bool", "int", "str", "e3" (×10⁻³), "g".
+#: "s", "rad", "pct", "us", "bool", "int", "str", "e3" (×10⁻³), "g", "dir" (a push direction).
 SUMMARY_ROWS: tuple[tuple[str, str, str], ...] = (
     ("object", "object", "str"),
     ("solver", "solver", "str"),
@@ -40,6 +40,7 @@ SUMMARY_ROWS: tuple[tuple[str, str, str], ...] = (
                                                    "stage_us_p50.lp", "stage_us_p50.qp"), "us"),
     ("mass error of the controller's belief", "mass_error", "pct"),
     ("push on the object", "disturbance_n", "N"),
+    ("push direction (world frame)", "disturbance_direction", "dir"),
     ("max position error from the push on", "push.max_position_error_m", "mm"),
     ("recovery to 5 mm / 0.02 rad after the push (— : not recovered)", "push.recovery_s", "s"),
     ("time off track (no gaits, desired motion paused)", "off_track_s", "s"),
@@ -69,6 +70,10 @@ def fmt(v, kind: str) -> str:
         return str(v)
     if kind == "bool":
         return "yes" if v else "no"
+    if kind == "dir":
+        from stack.experiment import direction_label
+
+        return direction_label(v)
     if not isinstance(v, (int, float)) or (isinstance(v, float) and not math.isfinite(v)):
         return "—"
     if kind == "int":
@@ -86,6 +91,8 @@ def summary_rows(summary: dict) -> list[tuple[str, str]]:
         vals = [_get(summary, k) for k in keys]
         if all(v is _MISSING for v in vals):
             continue
+        if key == "disturbance_direction" and not summary.get("disturbance_n"):
+            continue  # no push: its direction says nothing
         parts = [fmt(None if v is _MISSING else v, kind) for v in vals]
         if kind in ("us",) and len(parts) > 1:
             parts = [p.replace(" µs", "") for p in parts[:-1]] + [parts[-1]]

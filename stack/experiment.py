@@ -16,7 +16,7 @@ from typing import NamedTuple
 import numpy as np
 
 from . import quality
-from .config import (INDEX, NON_NEGATIVE, POSITIVE, ConfigError, ControllerConfig, Range, check_fields,
+from .config import (FINITE, INDEX, NON_NEGATIVE, POSITIVE, ConfigError, ControllerConfig, Range, check_fields,
                      config_from_dict, spec_field)
 from .controller import DIAG_FIELDS, DIAG_SIZE, FAULT_BITS, GAIT_EVENTS, DualStageController, Mode, quat_to_matrix
 from .messages import Observation
@@ -33,7 +33,9 @@ class ExperimentSpec:
         duration: Simulated time [s].
         controller: Controller configuration (solver, gains, task).
         mass_error: The controller's mass belief is (1 + mass_error)·true mass [1].
-        disturbance_n: Magnitude of a horizontal push on the object [N] (0: none).
+        disturbance_n: Magnitude of a push on the object [N] (0: none).
+        disturbance_direction: Direction of the push in the world frame (any length but
+            zero; normalised): default world +x, horizontal.
         disturbance_at: Start of the push [s].
         disturbance_duration: Duration of the push [s].
         seed: Random seed (sensor noise).
@@ -48,6 +50,7 @@ class ExperimentSpec:
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     mass_error: float = spec_field(0.0, Range(-1.0))
     disturbance_n: float = spec_field(0.0, NON_NEGATIVE)
+    disturbance_direction: tuple[float, float, float] = spec_field((1.0, 0.0, 0.0), FINITE)
     disturbance_at: float = spec_field(10.0, NON_NEGATIVE)
     disturbance_duration: float = spec_field(1.0, NON_NEGATIVE)
     seed: int = spec_field(0, INDEX)
@@ -59,6 +62,9 @@ class ExperimentSpec:
 
     def __post_init__(self) -> None:
         check_fields(self)  # ConfigError (a ValueError) naming the field and its range
+        if not math.hypot(*self.disturbance_direction) > 0.0:
+            raise ConfigError(f"ExperimentSpec.disturbance_direction must be a non-zero vector, got "
+                              f"{self.disturbance_direction!r}")
         n = round(self.controller.control_dt / self.physics_dt)
         if n < 1 or abs(n * self.physics_dt - self.controller.control_dt) > 1e-12:
             raise ConfigError(f"ExperimentSpec: controller.control_dt {self.controller.control_dt} [s] must be a "
@@ -92,6 +98,23 @@ def _yaw(R: np.ndarray) -> float:
     return math.atan2(R[1, 0], R[0, 0])
 
 
+def direction_label(direction=None) -> str:
+    """Short text of a push direction (world frame): ``"+x"`` … ``"-z"`` along an axis,
+    else the normalised components, e.g. ``"(0.71, 0.71, 0)"``; ``None`` (a summary
+    from before :attr:`ExperimentSpec.disturbance_direction`) is the default ``"+x"``."""
+    if direction is None:
+        return "+x"
+    d = [float(x) for x in direction]
+    norm = math.hypot(*d)
+    if len(d) != 3 or not norm > 0.0 or not math.isfinite(norm):
+        raise ValueError(f"direction_label: expected a finite non-zero 3-vector, got {direction!r}")
+    d = [x / norm for x in d]
+    for i, axis in enumerate("xyz"):
+        if abs(abs(d[i]) - 1.0) < 1e-12:
+            return ("+" if d[i] > 0 else "-") + axis
+    return "(" + ", ".join(f"{x:.2g}" if abs(x) >= 5e-3 else "0" for x in d) + ")"
+
+
 def controller_config(spec: ExperimentSpec) -> ControllerConfig:
     """The controller configuration of a run: ``spec.controller`` with the mass belief
     set from the true mass and ``spec.mass_error``."""
@@ -101,8 +124,10 @@ def controller_config(spec: ExperimentSpec) -> ControllerConfig:
 
 def plant_config(spec: ExperimentSpec) -> PlantConfig:
     """The plant configuration of a run."""
+    d = spec.disturbance_direction
+    norm = math.hypot(*d)
     dist = Disturbance(
-        force=(spec.disturbance_n, 0.0, 0.0), start=spec.disturbance_at,
+        force=tuple(spec.disturbance_n * x / norm for x in d), start=spec.disturbance_at,
         duration=spec.disturbance_duration if spec.disturbance_n > 0 else 0.0)
     return PlantConfig(physics_dt=spec.physics_dt, control_dt=spec.controller.control_dt, object=spec.object,
                        disturbance=dist, seed=spec.seed, contact=spec.contact, armature=spec.armature,
@@ -447,6 +472,7 @@ def summarize(spec: ExperimentSpec, s: dict) -> dict:
         "stage_us_p50": {k: pct(s[f"t_{k}"] * 1e6, 50) for k in ("kinematics", "quality", "lp", "qp")},
         "mass_error": spec.mass_error,
         "disturbance_n": spec.disturbance_n,
+        "disturbance_direction": [x / math.hypot(*spec.disturbance_direction) for x in spec.disturbance_direction],
         "push": (push_recovery(t, pos_err, ori_err, spec.disturbance_at, spec.disturbance_duration)
                  if spec.disturbance_n > 0 and spec.disturbance_duration > 0 else None),
         "seed": spec.seed,

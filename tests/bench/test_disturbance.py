@@ -29,7 +29,9 @@ def test_cells_are_the_runs_their_names_say(tiny):
     assert meta["variants"] == ["default", "no start check"]
     plain, ablated = data[meta["cells"][0]], data[meta["cells"][1]]
     for s, variant in ((plain, "default"), (ablated, "no start check")):
-        assert s["cell"] == {"object": "cylinder", "force_n": 2.0, "at_s": 2.0, "variant": variant}
+        assert s["cell"] == {"object": "cylinder", "force_n": 2.0, "at_s": 2.0, "direction": "+x",
+                             "variant": variant}
+        assert s["disturbance_direction"] == [1.0, 0.0, 0.0]
         assert s["disturbance_n"] == 2.0 and s["mass_error"] == 0.25 and s["duration_s"] == 3.0
         assert s["push"]["push_s"] == [2.0, 2.3]
         # the push moved the object: more than the 5 mm it is held to without one

@@ -17,8 +17,10 @@ def parse(argv, role=None):
 
 def test_run_options_round_trip_to_the_same_spec():
     argv = ["--object", "ellipsoid", "--semi-axes", "0.05", "0.042", "0.04", "--mass", "0.45", "--duration", "2.5",
-            "--no-gaits", "--solver", "piqp", "--mass-error", "0.1", "--disturbance", "1.5", "--seed", "3"]
+            "--no-gaits", "--solver", "piqp", "--mass-error", "0.1", "--disturbance", "1.5", "--disturbance-direction", "0", "-1", "0.5",
+            "--seed", "3"]
     a = parse(argv)
+    assert build_spec(a).disturbance_direction == (0.0, -1.0, 0.5)
     again = parse(run_option_argv(a))
     assert build_spec(again) == build_spec(a)
     assert spec_fingerprint(build_spec(again)) == spec_fingerprint(build_spec(a))
@@ -32,3 +34,18 @@ def test_network_defaults_by_role():
     o = network_options(parse(["--listen", "tcp/0.0.0.0:9000", "--connect", "tcp/10.0.0.2:7447"], "connect"))
     assert o.listen == ("tcp/0.0.0.0:9000",) and o.connect == ("tcp/10.0.0.2:7447",)
     assert "listening on tcp/0.0.0.0:9000" in o.where
+
+
+def test_scenario_push_direction_and_a_zero_one_refused(tmp_path):
+    import pytest
+
+    from stack.config import ConfigError
+
+    scen = tmp_path / "s.toml"
+    scen.write_text("disturbance = 2.0\ndisturbance_direction = [0.0, 1.0, 0.0]\n")
+    assert build_spec(parse(["--scenario", str(scen)])).disturbance_direction == (0.0, 1.0, 0.0)
+    # the CLI wins over the scenario
+    spec = build_spec(parse(["--scenario", str(scen), "--disturbance-direction", "1", "1", "0"]))
+    assert spec.disturbance_direction == (1.0, 1.0, 0.0)
+    with pytest.raises(ConfigError, match="disturbance_direction must be a non-zero vector"):
+        build_spec(parse(["--disturbance-direction", "0", "0", "0"]))

@@ -4,10 +4,12 @@ expected value is known by construction."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
+from stack.config import ConfigError
 from stack.controller import GAIT_EVENTS
 from stack.experiment import (RECOVERED_ORIENTATION_RAD, RECOVERED_POSITION_M, ExperimentSpec, _gaits,
-                              breaking_finger_gains, plant_config, push_recovery)
+                              breaking_finger_gains, direction_label, plant_config, push_recovery)
 from stack.model import HandModel
 
 
@@ -96,3 +98,29 @@ def test_push_recovery_never_outside_and_not_recovered():
     # a push lasting past the end of the run has no recovery either
     late = push_recovery(t, np.full(t.size, 0.001), np.full(t.size, 0.001), start=9.5, duration=1.0)
     assert not late["recovered"] and late["max_position_error_m"] == 0.001
+
+
+def test_push_direction_reaches_the_plant_normalised():
+    spec = ExperimentSpec(disturbance_n=2.0, disturbance_direction=(0.0, 3.0, -4.0))
+    assert plant_config(spec).disturbance.force == pytest.approx((0.0, 1.2, -1.6), abs=1e-15)
+    # the default is the former push along +x, exactly
+    assert plant_config(ExperimentSpec(disturbance_n=2.0)).disturbance.force == (2.0, 0.0, 0.0)
+
+
+@pytest.mark.parametrize("direction, message", [
+    ((0.0, 0.0, 0.0), "non-zero vector"),
+    ((float("nan"), 1.0, 0.0), "disturbance_direction"),
+    ((1.0, 0.0), "must have 3 entries"),
+])
+def test_bad_push_direction_is_refused(direction, message):
+    with pytest.raises(ConfigError, match=message):
+        ExperimentSpec(disturbance_n=1.0, disturbance_direction=direction)
+
+
+def test_direction_label():
+    assert direction_label(None) == "+x"
+    assert direction_label([0.0, -2.0, 0.0]) == "-y"
+    assert direction_label((0.0, 0.0, 0.5)) == "+z"
+    assert direction_label((1.0, 1.0, 0.0)) == "(0.71, 0.71, 0)"
+    with pytest.raises(ValueError, match="non-zero 3-vector"):
+        direction_label((0.0, 0.0, 0.0))
