@@ -3,13 +3,13 @@
     .venv/bin/python -m bench.disturbance                    # 2 objects × 3 pushes × 3 times × 3 variants, 40 s (≈ 35 min)
     .venv/bin/python -m bench.disturbance --forces 2 --at 10 --objects cylinder --variants default
     .venv/bin/python -m bench.disturbance --render-only      # rewrite the Markdown from the JSON
-    .venv/bin/python -m bench.disturbance --directions +x -x +y -y +z -z --forces 3 --at 17 \
-        --variants default --out bench/results/disturbance_directions.md   # push directions (≈ 8 min)
+    .venv/bin/python -m bench.disturbance --directions x+ x- y+ y- z+ z- --forces 2 4 --at 17 \
+        --variants default --out bench/results/disturbance_directions.md   # push directions (≈ 15 min)
 
 Every cell is one :func:`stack.experiment.run_experiment` (lockstep, one process) of the
 default task with the controller's mass belief off by ``--mass-error`` (0.25, as in the
-paper's Fig. 9) and a push of ``F`` [N] along a world axis (``--directions``, default +x,
-horizontal) for ``--push-duration`` [s] starting at ``T`` [s]. The push is on the object (MuJoCo ``xfrc_applied``), the
+paper's Fig. 9) and a push of ``F`` [N] along a world axis (``--directions``: ``x+`` … ``z-``,
+default ``x+``, horizontal; ``z-`` pushes down) for ``--push-duration`` [s] starting at ``T`` [s]. The push is on the object (MuJoCo ``xfrc_applied``), the
 controller is not told about it. Per cell, from the summary's ``push`` section
 (:func:`stack.experiment.push_recovery`): the largest position/orientation error from the
 push on, the recovery time after the push (errors back within the paper's 5 mm /
@@ -38,7 +38,8 @@ from pathlib import Path
 
 from bench.reproduce import fmt, machine_meta
 from stack.config import config_from_dict
-from stack.experiment import RECOVERED_ORIENTATION_RAD, RECOVERED_POSITION_M, ExperimentSpec, run_experiment
+from stack.experiment import (RECOVERED_ORIENTATION_RAD, RECOVERED_POSITION_M, ExperimentSpec, direction_label,
+                              run_experiment)
 from stack.plant import ObjectSpec
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -50,17 +51,20 @@ VARIANTS = {
                                    "track_velocity_error": 1000.0}},
     "no start check": {"gait": {"start_torque_fraction": 1.0}},
 }
-#: Push directions by name (world frame; z is up, so -z pushes the object down).
-DIRECTIONS = {"+x": (1.0, 0.0, 0.0), "-x": (-1.0, 0.0, 0.0), "+y": (0.0, 1.0, 0.0), "-y": (0.0, -1.0, 0.0),
-              "+z": (0.0, 0.0, 1.0), "-z": (0.0, 0.0, -1.0)}
+#: Push directions by command-line name (world frame; z is up, so ``z-`` pushes the object
+#: down). Names and table labels (``+x`` … ``-z``, :func:`stack.experiment.direction_label`)
+#: differ because argparse takes a leading ``-`` for an option.
+DIRECTIONS = {"x+": (1.0, 0.0, 0.0), "x-": (-1.0, 0.0, 0.0), "y+": (0.0, 1.0, 0.0), "y-": (0.0, -1.0, 0.0),
+              "z+": (0.0, 0.0, 1.0), "z-": (0.0, 0.0, -1.0)}
 #: The variants run by default (``no start check`` only on request: it fires in 0-2 cells).
 DEFAULT_VARIANTS = ("default", "no pause", "no off-track gate")
 
 
-def cell_name(obj: str, force: float, at: float, variant: str, direction: str = "+x") -> str:
-    """``"cylinder, 2 N at 6 s"``, with ``" along -y"`` for a push not along +x and the
-    variant in brackets if not the default."""
-    return (f"{obj}, {force:g} N" + ("" if direction == "+x" else f" along {direction}") + f" at {at:g} s"
+def cell_name(obj: str, force: float, at: float, variant: str, direction: str = "x+") -> str:
+    """``"cylinder, 2 N at 6 s"``, with ``" along -y"`` for a push not along +x (``direction``
+    a :data:`DIRECTIONS` name) and the variant in brackets if not the default."""
+    label = direction_label(DIRECTIONS[direction])
+    return (f"{obj}, {force:g} N" + ("" if label == "+x" else f" along {label}") + f" at {at:g} s"
             + ("" if variant == "default" else f" [{variant}]"))
 
 
@@ -75,7 +79,8 @@ def run_cell(args: tuple) -> tuple[str, dict]:
     t0 = time.perf_counter()
     s = run_experiment(spec).summary
     s["wall_s"] = time.perf_counter() - t0
-    s["cell"] = {"object": obj, "force_n": force, "at_s": at, "direction": direction, "variant": variant}
+    s["cell"] = {"object": obj, "force_n": force, "at_s": at, "direction": direction_label(DIRECTIONS[direction]),
+                 "variant": variant}
     return cell_name(obj, force, at, variant, direction), s
 
 
@@ -100,7 +105,8 @@ def render(meta: dict, results: dict) -> str:
         f"parallel; {meta['when']}. Command: `.venv/bin/python -m bench.disturbance` (module doc: what a cell is).",
         f"Each cell: the default task (0.5 kg, rotation 0.2 rad/s with gaits), the controller believing the mass "
         f"{meta['mass_error']:.0%} off, a push of F along world "
-        f"{', '.join(meta.get('directions', ['+x']))} (z up) for {meta['push_duration']:g} s from T. "
+        f"{', '.join(direction_label(DIRECTIONS[d]) for d in meta.get('directions', ['x+']))} (z up) "
+        f"for {meta['push_duration']:g} s from T. "
         f"'Recovery': time from the push's end until position and orientation errors stay within "
         f"{RECOVERED_POSITION_M * 1e3:g} mm / {RECOVERED_ORIENTATION_RAD:g} rad (the paper's targets) for the "
         "rest of the run. 'Off track': time the object was more than 10 mm / 0.05 rad / 0.05 m/s off its "
@@ -139,8 +145,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--objects", nargs="+", default=["cylinder", "ellipsoid"], choices=["cylinder", "ellipsoid"])
     p.add_argument("--forces", nargs="+", type=float, default=[2.0, 3.0, 4.0], help="push magnitudes [N]")
     p.add_argument("--at", nargs="+", type=float, default=[6.0, 17.0, 28.0], help="push start times [s]")
-    p.add_argument("--directions", nargs="+", default=["+x"], choices=list(DIRECTIONS),
-                   help="push directions (world frame, z up)")
+    p.add_argument("--directions", nargs="+", default=["x+"], choices=list(DIRECTIONS),
+                   help="push directions (world frame, z up: z- pushes down)")
     p.add_argument("--push-duration", type=float, default=1.0, help="[s]")
     p.add_argument("--mass-error", type=float, default=0.25)
     p.add_argument("--duration", type=float, default=40.0, help="simulated time per cell [s]")
