@@ -38,8 +38,8 @@ from pathlib import Path
 
 from bench.reproduce import fmt, machine_meta
 from stack.config import config_from_dict
-from stack.experiment import (RECOVERED_ORIENTATION_RAD, RECOVERED_POSITION_M, ExperimentSpec, direction_label,
-                              run_experiment)
+from stack.experiment import (RECOVERED_HOLD_S, RECOVERED_ORIENTATION_RAD, RECOVERED_POSITION_M, ExperimentSpec,
+                              direction_label, run_experiment)
 from stack.plant import ObjectSpec
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -89,10 +89,21 @@ def _row(name: str, s: dict) -> str:
     held = f"**dropped** (lost at {fmt(s['first_lost_s'])} s)" if s["dropped"] else "held"
     if not s["dropped"] and s["lost_episodes"]:
         held += f" ({s['lost_episodes']} losses, re-grasped)"
-    rec = fmt(p["recovery_s"], nd=2) if p["recovered"] else "not recovered"
+    rec = _recovery(p)
     return (f"| {name} | {held} | {fmt(p['max_position_error_m'], 1e3)} | {fmt(p['max_orientation_error_rad'], 1e3)} | "
             f"{rec} | {fmt(s['rotation_rad'], nd=2)} | {s['gait_count']} | {s.get('gait_aborts', 0)} | "
             f"{s.get('gait_deferrals', 0)} | {fmt(s.get('off_track_s'), nd=2)} |")
+
+
+def _recovery(p: dict) -> str:
+    """The recovery cell: the time back within the bounds for good, or the first recovery
+    and when the object went out again (summaries from before ``first_recovery_s``
+    have only the former)."""
+    first, exc = p.get("first_recovery_s"), p.get("excursion_s")
+    if exc is None:
+        return fmt(p["recovery_s"], nd=2) if p["recovered"] else "not recovered"
+    tail = f"for good {fmt(p['recovery_s'], nd=2)}" if p["recovered"] else "not back by the end"
+    return f"{fmt(first, nd=2)}, out again at {fmt(exc, nd=1)} s, {tail}"
 
 
 def render(meta: dict, results: dict) -> str:
@@ -109,7 +120,9 @@ def render(meta: dict, results: dict) -> str:
         f"for {meta['push_duration']:g} s from T. "
         f"'Recovery': time from the push's end until position and orientation errors stay within "
         f"{RECOVERED_POSITION_M * 1e3:g} mm / {RECOVERED_ORIENTATION_RAD:g} rad (the paper's targets) for the "
-        "rest of the run. 'Off track': time the object was more than 10 mm / 0.05 rad / 0.05 m/s off its "
+        f"rest of the run; where they went out again later, the time until they were first back within for "
+        f"{RECOVERED_HOLD_S:g} s, when they went out again (a later excursion, s into the run) and the time for "
+        "good. 'Off track': time the object was more than 10 mm / 0.05 rad / 0.05 m/s off its "
         "trajectory (no gaits then, the desired motion paused). Paper (Fig. 9): a 2 N push, errors recover.", ""]
     for variant in meta["variants"]:
         cells = [n for n in meta["cells"] if results[n]["cell"]["variant"] == variant]
@@ -137,7 +150,11 @@ def _tally(runs: list[dict]) -> str:
     rec = [s for s in held if s["push"]["recovered"]]
     times = sorted(s["push"]["recovery_s"] for s in rec)
     worst = f"; recovery at most {times[-1]:.2f} s" if times else ""
-    return f"Held {len(held)} of {len(runs)}; recovered {len(rec)} of {len(runs)}{worst}."
+    first = [s["push"]["first_recovery_s"] for s in held if s["push"].get("first_recovery_s") is not None]
+    later = [s for s in held if s["push"].get("excursion_s") is not None]
+    extra = (f"; back within the bounds for {RECOVERED_HOLD_S:g} s after the push in {len(first)} of {len(runs)} "
+             f"(at most {max(first):.2f} s after it), {len(later)} of them out again later" if first else "")
+    return f"Held {len(held)} of {len(runs)}; recovered {len(rec)} of {len(runs)}{worst}{extra}."
 
 
 def main(argv: list[str] | None = None) -> int:

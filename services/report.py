@@ -43,6 +43,8 @@ SUMMARY_ROWS: tuple[tuple[str, str, str], ...] = (
     ("push direction (world frame)", "disturbance_direction", "dir"),
     ("max position error from the push on", "push.max_position_error_m", "mm"),
     ("recovery to 5 mm / 0.02 rad after the push (— : not recovered)", "push.recovery_s", "s"),
+    ("first back within them for 1 s, after the push", "push.first_recovery_s", "s"),
+    ("out again at (a later excursion)", "push.excursion_s", "s"),
     ("time off track (no gaits, desired motion paused)", "off_track_s", "s"),
     ("transport", "transport.mode", "str"),
     ("round trip p50 / p99", ("transport.round_trip_us.p50", "transport.round_trip_us.p99"), "us"),

@@ -242,6 +242,8 @@ TRACKING_LOST_RAD = 0.1
 #: they are back within these for the rest of the run [m], [rad].
 RECOVERED_POSITION_M = 0.005
 RECOVERED_ORIENTATION_RAD = 0.02
+#: How long both errors must stay within the bounds to count as the first recovery [s].
+RECOVERED_HOLD_S = 1.0
 
 
 def push_recovery(t: np.ndarray, pos_err: np.ndarray, ori_err: np.ndarray, start: float,
@@ -259,22 +261,40 @@ def push_recovery(t: np.ndarray, pos_err: np.ndarray, ori_err: np.ndarray, start
         :data:`RECOVERED_POSITION_M` / :data:`RECOVERED_ORIENTATION_RAD` at the run's last
         tick and the push has ended; ``recovery_s``: time from the end of the push to the
         first tick from which they stay within for the rest of the run (0: never outside
-        after the push; ``None``: not recovered); ``push_s`` ``[start, end]``. (No
-        "maximum after recovery": by this definition it is just under the bound.)
+        after the push; ``None``: not recovered); ``first_recovery_s``: time from the end
+        of the push to the first tick from which they stay within for
+        :data:`RECOVERED_HOLD_S` (or to the end of the run), ``None`` if never;
+        ``excursion_s``: the time [s] of the first tick outside again after that first
+        recovery (a later excursion, e.g. a gait gone wrong long after the push), ``None``
+        if none; ``push_s`` ``[start, end]``. (No "maximum after recovery": by this
+        definition it is just under the bound.)
     """
     end = start + duration
     during = t >= start
     out = {"push_s": [float(start), float(end)],
            "max_position_error_m": float(pos_err[during].max()) if during.any() else None,
            "max_orientation_error_rad": float(ori_err[during].max()) if during.any() else None,
-           "recovered": False, "recovery_s": None}
+           "recovered": False, "recovery_s": None, "first_recovery_s": None, "excursion_s": None}
     after = np.flatnonzero(t >= end)
     if after.size == 0:
         return out
     outside = (pos_err[after] > RECOVERED_POSITION_M) | (ori_err[after] > RECOVERED_ORIENTATION_RAD)
+    # first recovery: the first run of ticks within the bounds that lasts RECOVERED_HOLD_S
+    # or reaches the end of the run (runs begin at the first tick and after each outside one)
+    ta = t[after]
+    bad = np.flatnonzero(outside)
+    for i0 in [0] + (bad + 1).tolist():
+        if i0 >= ta.size:
+            break
+        if outside[i0]:
+            continue
+        k = int(np.searchsorted(bad, i0))  # the next outside tick: bad[k] > i0
+        if k == bad.size or ta[bad[k]] - ta[i0] >= RECOVERED_HOLD_S - 1e-9:
+            out["first_recovery_s"] = float(ta[i0] - end) if i0 > 0 else 0.0
+            out["excursion_s"] = float(ta[bad[k]]) if k < bad.size else None
+            break
     if outside[-1]:
         return out
-    bad = np.flatnonzero(outside)
     first = after[bad[-1] + 1] if bad.size else after[0]
     out["recovered"] = True
     out["recovery_s"] = float(t[first] - end) if bad.size else 0.0

@@ -72,3 +72,14 @@ def test_render_only_without_json_is_an_error(tmp_path, capsys):
     with pytest.raises(SystemExit):
         dist.main(["--render-only", "--out", str(tmp_path / "none.md")])
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_recovery_cell_shows_a_later_excursion():
+    base = {"recovered": True, "recovery_s": 1.92}
+    assert dist._recovery(base) == "1.92"  # a summary from before first_recovery_s
+    assert dist._recovery({**base, "first_recovery_s": 1.92, "excursion_s": None}) == "1.92"
+    later = {"recovered": False, "recovery_s": None, "first_recovery_s": 3.4, "excursion_s": 36.66}
+    assert dist._recovery(later) == "3.40, out again at 36.7 s, not back by the end"
+    back = {**later, "recovered": True, "recovery_s": 20.1}
+    assert dist._recovery(back) == "3.40, out again at 36.7 s, for good 20.10"
+    assert dist._recovery({"recovered": False, "recovery_s": None}) == "not recovered"

@@ -85,16 +85,36 @@ def test_push_recovery_by_construction():
     assert r["recovered"]
     # the last tick outside is the blip at 6.0 s: recovered from 6.01 s, 2.01 s after the push
     np.testing.assert_allclose(r["recovery_s"], 2.01, atol=1e-9)
+    # within from 5.45 s (pos = 5 mm exactly) but only for 0.55 s before the blip: the first
+    # recovery lasting RECOVERED_HOLD_S (1 s) is the same, and there is no later excursion
+    np.testing.assert_allclose(r["first_recovery_s"], 2.01, atol=1e-9)
+    assert r["excursion_s"] is None
     assert RECOVERED_POSITION_M == 0.005 and RECOVERED_ORIENTATION_RAD == 0.02
+
+
+def test_push_recovery_with_a_later_excursion():
+    t, pos, ori = _push_series()
+    ori[(t >= 8.0) & (t < 8.5)] = 0.05  # an excursion 4 s after the push
+    r = push_recovery(t, pos, ori, start=3.0, duration=1.0)
+    np.testing.assert_allclose(r["first_recovery_s"], 2.01, atol=1e-9)  # 6.01 s: inside until 8.0 s
+    np.testing.assert_allclose(r["excursion_s"], 8.0, atol=1e-9)
+    np.testing.assert_allclose(r["recovery_s"], 4.5, atol=1e-9)  # for good from 8.5 s
+    ori[t >= 8.0] = 0.05  # ... that lasts to the end: first recovery, no recovery for good
+    r = push_recovery(t, pos, ori, start=3.0, duration=1.0)
+    assert not r["recovered"] and r["recovery_s"] is None
+    np.testing.assert_allclose(r["first_recovery_s"], 2.01, atol=1e-9)
+    np.testing.assert_allclose(r["excursion_s"], 8.0, atol=1e-9)
 
 
 def test_push_recovery_never_outside_and_not_recovered():
     t, pos, ori = _push_series()
     calm = push_recovery(t, np.full(t.size, 0.001), np.full(t.size, 0.001), start=3.0, duration=1.0)
     assert calm["recovered"] and calm["recovery_s"] == 0.0
+    assert calm["first_recovery_s"] == 0.0 and calm["excursion_s"] is None
     pos[-1] = 0.01  # outside at the last tick: not recovered
     r = push_recovery(t, pos, ori, start=3.0, duration=1.0)
     assert not r["recovered"] and r["recovery_s"] is None
+    assert r["first_recovery_s"] is not None  # it was back for more than 1 s before that
     # a push lasting past the end of the run has no recovery either
     late = push_recovery(t, np.full(t.size, 0.001), np.full(t.size, 0.001), start=9.5, duration=1.0)
     assert not late["recovered"] and late["max_position_error_m"] == 0.001
