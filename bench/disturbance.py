@@ -22,7 +22,9 @@ three): ``default``; ``no pause`` (``task.pause_off_track = false``: gaits are h
 while the object is off track, but the desired motion goes on); ``no off-track gate``
 (``gait.track_*`` = 1000: never off track, i.e. the controller without the gate); ``no
 start check`` (``gait.start_torque_fraction = 1.0``: a gait is taken back only if its
-holders would need more than the whole effort limit).
+holders would need more than the whole effort limit); and, on request, ``stiff``: the
+translational gains of eq. (11) 4× the paper's (K = 200 N/m, B = 10 N·s/m, I = 200
+N/(m·s); the paper's K = 50 N/m lets a 4 N push move the object by 50-80 mm).
 
 Cells run ``--jobs`` at a time in separate processes (default 2 = the cores here). Writes
 ``bench/results/disturbance.{md,json}`` (``--out``).
@@ -50,6 +52,8 @@ VARIANTS = {
     "no off-track gate": {"gait": {"track_position_error": 1000.0, "track_orientation_error": 1000.0,
                                    "track_velocity_error": 1000.0}},
     "no start check": {"gait": {"start_torque_fraction": 1.0}},
+    "stiff": {"impedance": {"K": [200.0, 200.0, 200.0, 10.0, 10.0, 2.5], "B": [10.0, 10.0, 10.0, 0.1, 0.1, 0.025],
+                            "I": [200.0, 200.0, 200.0, 1.0, 1.0, 0.25]}},
 }
 #: Push directions by command-line name (world frame; z is up, so ``z-`` pushes the object
 #: down). Names and table labels (``+x`` … ``-z``, :func:`stack.experiment.direction_label`)
@@ -139,6 +143,8 @@ _VARIANT_NOTES = {
                 "while the object is off track",
     "no start check": "`gait.start_torque_fraction = 1.0`: a gait is taken back only if its holders would need "
                       "more than the whole effort limit; the default 0.5 takes it back above half",
+    "stiff": "translational impedance 4× the paper's: `impedance.K` = 200 N/m, `B` = 10 N·s/m (the paper's damping ratio, "
+             "B / (2 √(K m)) = 0.5 with the 0.5 kg object), `I` = 200 N/(m·s), rotation as the paper",
     "no off-track gate": "`gait.track_position_error`, `track_orientation_error`, `track_velocity_error` = 1000: "
                          "never off track, gaits start and run whatever the tracking error and the desired motion "
                          "never pauses (the controller before the gate)",
