@@ -113,16 +113,16 @@ def quat_to_matrix(qw: float, qx: float, qy: float, qz: float) -> np.ndarray:
     if not n > 0:
         raise ValueError("zero quaternion")
     w, x, y, z = qw / n, qx / n, qy / n, qz / n
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array((
+        1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+        2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
+    )).reshape(3, 3)
 
 
 def rot_z(angle: float) -> np.ndarray:
     c, s = math.cos(angle), math.sin(angle)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return np.array((c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0)).reshape(3, 3)
 
 
 @dataclass(frozen=True)
@@ -562,7 +562,7 @@ class DualStageController:
         t_kin = time.perf_counter()
         diag.in_contact = c.in_contact.copy()
         tau = kin.gravity.copy()
-        n_contact = int(c.in_contact.sum())
+        n_contact = int(np.count_nonzero(c.in_contact))
         times = {"kinematics": t_kin - t_start, "quality": 0.0, "lp": 0.0, "qp": 0.0}
         diag.times = times
 
@@ -753,15 +753,20 @@ class DualStageController:
         # τ = J_hᵀ f* + N(q) (Sec. 5, joint-level torque control) for the active fingers:
         # one batched product, bit for bit the per-finger J_kᵀ f*_k
         jtf = np.matmul(c.jacobians.transpose(0, 2, 1), f_star.reshape(4, 3, 1)).reshape(12)
-        np.add(tau, jtf, out=tau, where=np.repeat(active, 3))
-        for k in ([] if active.all() else np.flatnonzero(~active).tolist()):
-            sl = slice(3 * k, 3 * k + 3)
-            if self.mode == Mode.GAIT and k == self.breaking:
-                continue
-            elif far[k]:
-                self._reacquire(obs, kin, c, R, k, qdot[k], tau, diag)
-            else:
-                tau[sl] += self._press(k, c, qdot[k], np.zeros(3))
+        act = active.tolist()
+        if all(act):
+            tau += jtf
+        else:
+            for k in range(4):
+                sl = slice(3 * k, 3 * k + 3)
+                if act[k]:
+                    tau[sl] += jtf[sl]
+                elif self.mode == Mode.GAIT and k == self.breaking:
+                    continue
+                elif far[k]:
+                    self._reacquire(obs, kin, c, R, k, qdot[k], tau, diag)
+                else:
+                    tau[sl] += self._press(k, c, qdot[k], np.zeros(3))
 
         if broken is not None:  # limp: gravity only (it is out of the QP, so it must not push)
             for k in np.flatnonzero(broken).tolist():
