@@ -373,6 +373,21 @@ class TaskConfig:
             and pause held all 18, the gate without the pause 11 (the ellipsoid 2 of 9),
             no gate 15. The pause costs the rotation the time off track (6.8-6.9 rad in
             40 s instead of 7.6 with a push).
+        pause_wound: Ours: with gaits on, while the hand's manipulability Q_h (eq. 1,
+            dimensionless, whatever the object's size) is below this, the desired motion
+            stands still (as for ``pause_off_track``) and gaits start whatever Q (eq. 3)
+            until they have raised Q_h above ``pause_wound + pause_wound_hysteresis`` (fault bit
+            ``wound``). ``None``: never. Why: each gait must re-place its finger by as much
+            as the object turned since that finger's last gait; where the gaits cannot keep
+            up, the holders wind round with the object and Q_h falls until the grasp fails.
+            Measured (90 s runs, default otherwise): without it the default ellipsoid drops
+            at 56 s and the ellipsoid 20 % larger at 20 s (Q_h −0.2 just before), while the
+            20 % smaller one settles at Q_h ≈ −0.13; with −0.16 all three hold (17.19,
+            15.20 and 17.60 rad). Raising ``QualityConfig.w2`` instead (0.12) held the large
+            one only until 62 s and dropped the small one at 20 s: Q_o scales with the
+            object's size², Q_h does not.
+        pause_wound_hysteresis: How far above ``pause_wound`` Q_h must rise before the
+            motion goes on [1].
     """
 
     lift: float = spec_field(0.011, NON_NEGATIVE)
@@ -382,6 +397,8 @@ class TaskConfig:
     gaits: bool = spec_field(True)
     resume_delay: float = spec_field(0.5, POSITIVE)
     pause_off_track: bool = spec_field(True)
+    pause_wound: float | None = spec_field(-0.16, Range(hi=0.0))
+    pause_wound_hysteresis: float = spec_field(0.02, POSITIVE)
 
     def __post_init__(self) -> None:
         check_fields(self)

@@ -259,6 +259,7 @@ FAULT_BITS = {
     "reacquire": 256,  # a finger off the surface too long: back to where it last touched
     "gait_deferred": 512,  # a gait's holders would need too much torque: not started
     "off_track": 1024,  # the object is off its trajectory: no gait starts, a running one aborts
+    "wound": 2048,  # the hand is wound up (Q_h below TaskConfig.pause_wound): the desired motion waits
 }
 
 
@@ -376,6 +377,7 @@ class DualStageController:
         #: The desired motion is paused (the object was off track last tick), and the
         #: time of the last tick [s].
         self._paused = False
+        self._wound = False
         self._t_prev = 0.0
         self.f_solved = np.zeros(12)
         self._f_squeeze = 0.0
@@ -607,7 +609,9 @@ class DualStageController:
             self._on_track_since = math.inf
         elif self._on_track_since > obs.t:
             self._on_track_since = obs.t
-        self._paused = cfg.task.pause_off_track and not on_track
+        if self._wound:  # set from the last tick's Q_h (below)
+            diag.faults |= FAULT_BITS["wound"]
+        self._paused = (cfg.task.pause_off_track and not on_track) or self._wound
         settled_on_track = obs.t - self._on_track_since >= g.track_dwell
 
         # ---- mode transitions on contact loss, a persistent QP failure, or off track
@@ -641,7 +645,8 @@ class DualStageController:
                 self.q_ref = gq.Q
             delta_q = (cfg.quality.delta_q if cfg.quality.delta_q is not None
                        else (self.q_ref if self.q_ref is not None else -np.inf) - cfg.quality.delta_q_drop)
-            if (cfg.task.gaits and n_contact == 4 and gq.Q < delta_q
+            # a wound hand (TaskConfig.pause_wound) gaits whatever Q: its motion waits for them
+            if (cfg.task.gaits and n_contact == 4 and (gq.Q < delta_q or self._wound)
                     and obs.t - self.hold_since >= cfg.quality.min_hold_time and not self.fallback_hold
                     and settled_on_track):
                 start, q_start = cand, gq.Q
@@ -665,6 +670,14 @@ class DualStageController:
             gq = self._quality(q, c, 0) if n_contact >= 3 else None
         if gq is not None:
             diag.Q, diag.Q_o, diag.Q_h = gq.Q, gq.Q_o, gq.Q_h
+            # TaskConfig.pause_wound (ours): the hand's manipulability (eq. 1) is too low,
+            # the desired motion waits for the gaits to raise it (with hysteresis)
+            floor = cfg.task.pause_wound
+            if floor is not None and cfg.task.gaits:
+                if self._wound:
+                    self._wound = gq.Q_h < floor + cfg.task.pause_wound_hysteresis
+                else:
+                    self._wound = gq.Q_h < floor
         times["quality"] = time.perf_counter() - t_q0
 
         # ---- gait planner for the breaking finger (Sec. 4.2, eq. 6-9)

@@ -342,7 +342,9 @@ def fault_summary(s: dict, control_dt: float) -> dict:
       too much joint torque (``GaitConfig.start_torque_fraction``);
     - ``off_track_ticks``, ``off_track_s``: ticks (and their time [s]) with the object
       off its trajectory (``GaitConfig.track_*``: no gait then, and by default the
-      desired motion pauses).
+      desired motion pauses);
+    - ``wound_ticks``, ``wound_s``: ticks (and their time [s]) in which the desired
+      motion waited because the hand was wound up (``TaskConfig.pause_wound``).
     """
     mode = s["mode"]
     lost = mode == int(Mode.LOST)
@@ -351,6 +353,7 @@ def fault_summary(s: dict, control_dt: float) -> dict:
     faults = s.get("faults", np.zeros(n, int))
     hold = (faults & FAULT_BITS["fallback_hold"]) != 0
     off_track = int(((faults & FAULT_BITS["off_track"]) != 0).sum())
+    wound = int(((faults & FAULT_BITS["wound"]) != 0).sum())
     return {
         "lost_episodes": len(lost_runs),
         "regrasps": int(sum(e < n and mode[e] == int(Mode.HOLD) for _, e in lost_runs)),
@@ -366,6 +369,8 @@ def fault_summary(s: dict, control_dt: float) -> dict:
         "gait_deferrals": int(((faults & FAULT_BITS["gait_deferred"]) != 0).sum()),
         "off_track_ticks": off_track,
         "off_track_s": off_track * control_dt,
+        "wound_ticks": wound,
+        "wound_s": wound * control_dt,
     }
 
 

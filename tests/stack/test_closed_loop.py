@@ -211,3 +211,31 @@ def test_push_during_a_gait_aborts_it():
     aborts = np.flatnonzero(ev == GAIT_EVENTS["abort"])
     assert any(4.8 <= t[i] <= 5.1 and off[i] for i in aborts)
     _off_track_invariants(spec, series)
+
+
+def test_wound_hand_pauses_the_rotation_and_gaits_go_on():
+    """TaskConfig.pause_wound: with the floor just below 0, the hand is 'wound' as soon
+    as manipulation starts (Q_h ≈ −0.05 at the grasp), so the desired motion stands still
+    (after the one tick that sets the flag) while gaits still start; the flag has
+    hysteresis; without gaits it never pauses (nothing would unwind the hand)."""
+    from stack.controller import FAULT_BITS, GAIT_EVENTS
+
+    spec = ExperimentSpec(duration=5.0, controller=config_from_dict({"task": {"pause_wound": -1e-4}}))
+    result = run_experiment(spec)
+    s, series = result.summary, result.series
+    wound = (series["faults"] & FAULT_BITS["wound"]) != 0
+    assert not s["dropped"] and s["wound_s"] > 2.0
+    i = np.flatnonzero(wound[:-1])
+    np.testing.assert_array_equal(series["des_yaw"][i + 1], series["des_yaw"][i])  # standing still
+    assert abs(s["rotation_rad"]) < 0.05 and np.nanmax(series["des_yaw"]) < 0.01
+    assert (series["gait_event"] == GAIT_EVENTS["start"]).any()  # gaits go on meanwhile
+    q_h = series["Q_h"]
+    # the flag follows Q_h with hysteresis: set below the floor, cleared only above floor + margin
+    floor, margin = spec.controller.task.pause_wound, spec.controller.task.pause_wound_hysteresis
+    cleared = np.flatnonzero(wound[:-1] & ~wound[1:])
+    assert all(q_h[j] >= floor + margin for j in cleared)
+
+    spec = ExperimentSpec(duration=3.0, controller=config_from_dict(
+        {"task": {"pause_wound": -1e-4, "gaits": False}}))
+    result = run_experiment(spec)
+    assert result.summary["wound_ticks"] == 0 and result.summary["rotation_rad"] > 0.05

@@ -426,13 +426,14 @@ def test_fault_summary_counts_episodes():
     hold = FAULT_BITS["fallback_hold"]
     faults = np.array([0, hold, hold, 0, FAULT_BITS["nonfinite_obs"], hold, FAULT_BITS["reacquire"],
                        FAULT_BITS["torque_clip"] | FAULT_BITS["off_track"], FAULT_BITS["gait_deferred"],
-                       FAULT_BITS["nonfinite_guard"] | FAULT_BITS["math_fault"] | FAULT_BITS["off_track"]])
+                       FAULT_BITS["nonfinite_guard"] | FAULT_BITS["math_fault"] | FAULT_BITS["off_track"]
+                       | FAULT_BITS["wound"]])
     s = fault_summary({"mode": mode, "faults": faults}, 0.002)
     assert s == {"lost_episodes": 2, "regrasps": 1, "lost_s_max": pytest.approx(0.006), "fallback_holds": 2,
                  "fallback_hold_s": pytest.approx(0.006), "nonfinite_obs": 1, "math_faults": 1,
                  "nonfinite_guards": 1, "torque_clips": 1, "kinematics_faults": 0, "reacquire_ticks": 1,
                  "gait_deferrals": 1, "off_track_ticks": 2,
-                 "off_track_s": pytest.approx(0.004)}
+                 "off_track_s": pytest.approx(0.004), "wound_ticks": 1, "wound_s": pytest.approx(0.002)}
 
 
 #: A holder thrown off by 4 N for 0.3 s touches again within this [s] (measured 3.3 s;
