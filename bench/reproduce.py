@@ -36,13 +36,25 @@ ROWS = [
     ("cylinder mass 0.7 kg", {}, {"mass": 0.7}, {}),
     ("cylinder friction 0.7", {}, {"friction": 0.7}, {}),
     ("cylinder friction 1.2", {}, {"friction": 1.2}, {}),
+    ("ellipsoid semi-axes −20 % (0.042, 0.037, 0.037 m)", {},
+     {"shape": "ellipsoid", "semi_axes": (0.0416, 0.0368, 0.0368)}, {}),
+    ("ellipsoid semi-axes +20 % (0.062, 0.055, 0.055 m)", {},
+     {"shape": "ellipsoid", "semi_axes": (0.0624, 0.0552, 0.0552)}, {}),
+    ("ellipsoid mass 0.3 kg", {}, {"shape": "ellipsoid", "mass": 0.3}, {}),
+    ("ellipsoid mass 0.7 kg", {}, {"shape": "ellipsoid", "mass": 0.7}, {}),
+    ("ellipsoid friction 0.7", {}, {"shape": "ellipsoid", "friction": 0.7}, {}),
+    ("ellipsoid friction 1.2", {}, {"shape": "ellipsoid", "friction": 1.2}, {}),
+    ("ellipsoid, 90 s", {}, {"shape": "ellipsoid"}, {"duration": 90.0}),
+    ("ellipsoid semi-axes +20 %, 90 s", {}, {"shape": "ellipsoid", "semi_axes": (0.0624, 0.0552, 0.0552)},
+     {"duration": 90.0}),
+    ("cylinder, 90 s", {}, {}, {"duration": 90.0}),
 ]
 
 
 def _one(args):
     name, ctrl, obj, extra, duration = args
-    spec = ExperimentSpec(duration=duration, controller=config_from_dict(ctrl),
-                          object=ObjectSpec(**obj), **extra)
+    spec = ExperimentSpec(controller=config_from_dict(ctrl), object=ObjectSpec(**obj),
+                          **{"duration": duration, **extra})  # a row may set its own duration
     t0 = time.perf_counter()
     result = run_experiment(spec)
     s = result.summary
@@ -71,7 +83,7 @@ def render(meta: dict, results: list, extra: dict) -> str:
     pairs of the main table, ``extra`` the same rows with the other solvers."""
     solvers = meta["solvers"]
     lines = [
-        f"# Reproduction runs ({meta['duration']:.0f} s each)", "",
+        f"# Reproduction runs ({meta['duration']:.0f} s each unless the row says otherwise)", "",
         f"Machine: {meta['machine']}, {meta['cores']} cores, Python {meta['python']}; {meta['jobs']} runs in "
         f"parallel; {meta['when']}. Tick times are wall clock with the given number of runs sharing the cores "
         "(CPU-time p99 in brackets: the thread's own CPU time, so preemption is not in it); the controller's "
