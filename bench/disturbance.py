@@ -96,7 +96,7 @@ def _row(name: str, s: dict) -> str:
     rec = _recovery(p)
     return (f"| {name} | {held} | {fmt(p['max_position_error_m'], 1e3)} | {fmt(p['max_orientation_error_rad'], 1e3)} | "
             f"{rec} | {fmt(s['rotation_rad'], nd=2)} | {s['gait_count']} | {s.get('gait_aborts', 0)} | "
-            f"{s.get('gait_deferrals', 0)} | {fmt(s.get('off_track_s'), nd=2)} |")
+            f"{s.get('gait_deferrals', 0)} | {fmt(s.get('off_track_s'), nd=2)} | {fmt(s.get('wound_s'), nd=2)} |")
 
 
 def _recovery(p: dict) -> str:
@@ -113,7 +113,7 @@ def _recovery(p: dict) -> str:
 def render(meta: dict, results: dict) -> str:
     """The Markdown report of ``results`` (cell name → summary)."""
     head = ("| cell | held | max pos err from the push [mm] | max ori err [mrad] | recovery after the push [s] | "
-            "rotation [rad] | gaits | gait aborts | gait deferrals | off track [s] |")
+            "rotation [rad] | gaits | gait aborts | gait deferrals | off track [s] | wound [s] |")
     lines = [
         f"# Push map ({meta['duration']:.0f} s runs, mass error {meta['mass_error']:.0%})", "",
         f"Machine: {meta['machine']}, {meta['cores']} cores, Python {meta['python']}; {meta['jobs']} runs in "
@@ -127,12 +127,13 @@ def render(meta: dict, results: dict) -> str:
         f"rest of the run; where they went out again later, the time until they were first back within for "
         f"{RECOVERED_HOLD_S:g} s, when they went out again (a later excursion, s into the run) and the time for "
         "good. 'Off track': time the object was more than 10 mm / 0.05 rad / 0.05 m/s off its "
-        "trajectory (no gaits then, the desired motion paused). Paper (Fig. 9): a 2 N push, errors recover.", ""]
+        "trajectory (no gaits then, the desired motion paused); 'wound': time the desired motion waited for the "
+        "gaits to unwind the hand (`TaskConfig.pause_wound`). Paper (Fig. 9): a 2 N push, errors recover.", ""]
     for variant in meta["variants"]:
         cells = [n for n in meta["cells"] if results[n]["cell"]["variant"] == variant]
         if variant != "default":
             lines += [f"The same cells, {variant} ({_VARIANT_NOTES[variant]}):", ""]
-        lines += [head, "|---|---|---|---|---|---|---|---|---|---|"]
+        lines += [head, "|---|---|---|---|---|---|---|---|---|---|---|"]
         lines += [_row(n, results[n]) for n in cells]
         lines += ["", _tally([results[n] for n in cells]), ""]
     return "\n".join(lines) + "\n"

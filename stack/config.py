@@ -369,9 +369,11 @@ class TaskConfig:
             rotation goes on while gaits are held off, the four fingers wind round with
             the object, Q falls (from 0.0017 to −0.0078 in 2.7 s, ellipsoid, 2 N at 17 s)
             and the first gait after the push lost the object. Push map
-            (``bench/results/disturbance.md``, 18 pushes of 2-4 N, mass error 25 %): gate
-            and pause held all 18, the gate without the pause 11 (the ellipsoid 2 of 9),
-            no gate 15. The pause costs the rotation the time off track (6.8-6.9 rad in
+            (``bench/results/disturbance.md``, 18 pushes of 2-4 N, mass error 25 %), before
+            ``pause_wound`` existed: gate and pause held all 18, the gate without the pause
+            11 (the ellipsoid 2 of 9), no gate 15; with ``pause_wound`` all three hold all
+            18 (without this pause the rotation goes further, 6.7-7.6 rad; the gate still
+            halves the contact losses and the longest recovery). The pause costs the rotation the time off track (6.8-6.9 rad in
             40 s instead of 7.6 with a push).
         pause_wound: Ours: with gaits on, while the hand's manipulability Q_h (eq. 1,
             dimensionless, whatever the object's size) is below this, the desired motion
