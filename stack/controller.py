@@ -10,7 +10,9 @@ Gait state machine (explicit, see :class:`Mode`)::
 
     APPROACH --all 4 fingers press for settle_time--> HOLD
     APPROACH --joining a running task (join()), >= 3 fingers in contact--> HOLD (resumed)
-    HOLD --Q < δ_Q, all 4 in contact, gaits on, held ≥ min_hold_time--> GAIT(k)
+    HOLD --Q < δ_Q (or the hand wound up: Q_h below TaskConfig.pause_wound, ours; the
+        desired motion then waits for the gaits), all 4 in contact, gaits on, held ≥
+        min_hold_time--> GAIT(k)                                                  [wound_s]
     GAIT(k), its first tick --the holders' force QP needs a joint torque > start_torque_fraction
         of its effort limit--> HOLD (not started, k may not start one for start_retry_after;
         ours, see GaitConfig)                                                    [gait_deferrals]
