@@ -373,13 +373,13 @@ class TaskConfig:
             ``pause_wound`` existed: gate and pause held all 18, the gate without the pause
             11 (the ellipsoid 2 of 9), no gate 15; with ``pause_wound`` all three hold all
             18 (without this pause the rotation goes further, 6.7-7.6 rad; the gate still
-            halves the contact losses and the longest recovery). The pause costs the rotation the time off track (6.8-6.9 rad in
-            40 s instead of 7.6 with a push).
+            halves the contact losses and the longest recovery). The pause costs the
+            rotation the time off track (6.6-6.9 rad in 40 s instead of 7.6 with a push).
         pause_wound: Ours: with gaits on, while the hand's manipulability Q_h (eq. 1,
             dimensionless, whatever the object's size) is below this, the desired motion
             stands still (as for ``pause_off_track``) and gaits start whatever Q (eq. 3)
-            until they have raised Q_h above ``pause_wound + pause_wound_hysteresis`` (fault bit
-            ``wound``). ``None``: never. Why: each gait must re-place its finger by as much
+            until they have raised Q_h above ``pause_wound + pause_wound_hysteresis``
+            (fault bit ``wound``). ``None``: never. Why: each gait must re-place its finger by as much
             as the object turned since that finger's last gait; where the gaits cannot keep
             up, the holders wind round with the object and Q_h falls until the grasp fails.
             Measured (90 s runs, default otherwise): without it the default ellipsoid drops

@@ -70,6 +70,12 @@ class ExperimentSpec:
             raise ConfigError(f"ExperimentSpec: controller.control_dt {self.controller.control_dt} [s] must be a "
                               f"multiple of physics_dt {self.physics_dt} [s]")
 
+    @property
+    def push_direction(self) -> tuple[float, float, float]:
+        """``disturbance_direction`` normalised (unit vector, world frame)."""
+        norm = math.hypot(*self.disturbance_direction)
+        return tuple(x / norm for x in self.disturbance_direction)
+
 
 def initial_configuration(model: HandModel, targets: np.ndarray, iters: int = 200) -> np.ndarray:
     """Joint angles (12,) [rad] putting the fingertip centres at ``targets`` (4, 3) [m]
@@ -124,10 +130,8 @@ def controller_config(spec: ExperimentSpec) -> ControllerConfig:
 
 def plant_config(spec: ExperimentSpec) -> PlantConfig:
     """The plant configuration of a run."""
-    d = spec.disturbance_direction
-    norm = math.hypot(*d)
     dist = Disturbance(
-        force=tuple(spec.disturbance_n * x / norm for x in d), start=spec.disturbance_at,
+        force=tuple(spec.disturbance_n * u for u in spec.push_direction), start=spec.disturbance_at,
         duration=spec.disturbance_duration if spec.disturbance_n > 0 else 0.0)
     return PlantConfig(physics_dt=spec.physics_dt, control_dt=spec.controller.control_dt, object=spec.object,
                        disturbance=dist, seed=spec.seed, contact=spec.contact, armature=spec.armature,
@@ -497,7 +501,7 @@ def summarize(spec: ExperimentSpec, s: dict) -> dict:
         "stage_us_p50": {k: pct(s[f"t_{k}"] * 1e6, 50) for k in ("kinematics", "quality", "lp", "qp")},
         "mass_error": spec.mass_error,
         "disturbance_n": spec.disturbance_n,
-        "disturbance_direction": [x / math.hypot(*spec.disturbance_direction) for x in spec.disturbance_direction],
+        "disturbance_direction": list(spec.push_direction),
         "push": (push_recovery(t, pos_err, ori_err, spec.disturbance_at, spec.disturbance_duration)
                  if spec.disturbance_n > 0 and spec.disturbance_duration > 0 else None),
         "seed": spec.seed,

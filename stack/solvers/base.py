@@ -124,8 +124,8 @@ class _Backend(abc.ABC):
                   message: str = "") -> Solution:
         """The :class:`Solution` of a solve: without ``x`` (or when infeasible) no
         objective and violation; otherwise ``problem.objective(x)`` and
-        ``problem.violation(x)``, computed when first read. A non-finite ``x`` is dropped; a ``"solved"`` one becomes
-        status ``"error"``."""
+        ``problem.violation(x)``, computed when first read. A non-finite ``x`` is dropped;
+        a ``"solved"`` one becomes status ``"error"``."""
         if x is not None and not np.isfinite(x).all():
             x = None
             message = f"non-finite x from the library{': ' + message if message else ''}"
