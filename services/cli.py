@@ -141,9 +141,9 @@ def _view_parsers(sub) -> None:
 
 def build_spec(args: argparse.Namespace):
     """Experiment spec from a scenario file and CLI options (CLI wins)."""
-    from stack.config import ConfigError, config_from_dict, load_config
+    from stack.config import ConfigError, config_from_dict, load_config, spec_from_table
     from stack.experiment import ExperimentSpec
-    from stack.plant import ObjectSpec
+    from stack.plant import ContactSpec, ObjectSpec
 
     scen: dict = {}
     if args.scenario is not None:
@@ -151,7 +151,7 @@ def build_spec(args: argparse.Namespace):
             scen = tomllib.load(fh)
     known = {"object", "radius", "height", "semi_axes", "mass", "friction", "omega", "lift", "duration",
              "gaits", "solver", "mass_error", "disturbance", "disturbance_direction", "disturbance_at",
-             "disturbance_duration", "seed", "controller"}
+             "disturbance_duration", "seed", "controller", "contact"}
     unknown = sorted(set(scen) - known)
     if unknown:
         raise ConfigError(f"scenario {args.scenario}: unknown key(s) {unknown}; valid: {sorted(known)}")
@@ -183,6 +183,8 @@ def build_spec(args: argparse.Namespace):
     if "semi_axes" in v:
         obj_kwargs["semi_axes"] = tuple(v["semi_axes"])
     spec_kwargs = {"object": ObjectSpec(**obj_kwargs), "controller": cc}
+    if "contact" in v:  # the plant's MuJoCo contact settings (scenario only: a [contact] table)
+        spec_kwargs["contact"] = spec_from_table(ContactSpec, v["contact"], "contact")
     for key, field in (("duration", "duration"), ("mass_error", "mass_error"), ("disturbance", "disturbance_n"),
                        ("disturbance_direction", "disturbance_direction"),
                        ("disturbance_at", "disturbance_at"), ("disturbance_duration", "disturbance_duration"),

@@ -11,7 +11,8 @@ import time
 from pathlib import Path
 
 #: Rows of the summary table: (label, summary key path, format). Formats: "mm", "mrad",
-#: "s", "rad", "pct", "us", "bool", "int", "str", "e3" (×10⁻³), "g", "dir" (a push direction).
+#: "s", "ms" (a value in [s] shown in ms), "rad", "pct", "us", "bool", "int", "str",
+#: "e3" (×10⁻³), "g", "dir" (a push direction).
 SUMMARY_ROWS: tuple[tuple[str, str, str], ...] = (
     ("object", "object", "str"),
     ("solver", "solver", "str"),
@@ -33,6 +34,9 @@ SUMMARY_ROWS: tuple[tuple[str, str, str], ...] = (
     ("mean ΔQ per gait", "quality_gain_mean", "e3"),
     ("gaits with ΔQ > 0", "quality_gain_positive_fraction", "pct"),
     ("gaits with ΔQ > 0 of the breaking finger (eq. 5)", "own_quality_gain_positive_fraction", "pct"),
+    ("sliding finger touching (share of gait ticks, eq. 9)", "sliding.contact_fraction", "pct"),
+    ("sliding finger separations", "sliding.separations", "int"),
+    ("sliding finger separation median / longest", ("sliding.separation_s_p50", "sliding.separation_s_max"), "ms"),
     ("LP / QP failures", ("lp_failures", "qp_failures"), "int"),
     ("controller tick p50 / p99 / max", ("tick_us.p50", "tick_us.p99", "tick_us.max"), "us"),
     ("controller tick CPU time p50 / p99 / max", ("tick_cpu_us.p50", "tick_cpu_us.p99", "tick_cpu_us.max"), "us"),
@@ -81,7 +85,7 @@ def fmt(v, kind: str) -> str:
         return "—"
     if kind == "int":
         return f"{int(v)}"
-    return {"mm": f"{v * 1e3:.2f} mm", "mrad": f"{v * 1e3:.2f} mrad", "s": f"{v:.2f} s", "rad": f"{v:.3f} rad",
+    return {"mm": f"{v * 1e3:.2f} mm", "mrad": f"{v * 1e3:.2f} mrad", "s": f"{v:.2f} s", "ms": f"{v * 1e3:.0f} ms", "rad": f"{v:.3f} rad",
             "pct": f"{v * 100:.1f} %", "us": f"{v:.0f} µs", "e3": f"{v * 1e3:+.3f}×10⁻³", "N": f"{v:g} N"}.get(
         kind, f"{v:g}")
 

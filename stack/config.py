@@ -543,6 +543,13 @@ def _build(cls, data: dict, path: str):
         raise ConfigError(f"{path + ': ' if path else ''}{exc}") from None
 
 
+def spec_from_table(cls, data: dict, path: str):
+    """Build the spec dataclass ``cls`` (e.g. :class:`stack.plant.ContactSpec`) from a TOML
+    table, with the same checks and messages as :func:`config_from_dict` (``path`` names
+    the table in them); keys not given keep their defaults."""
+    return _build(cls, data, path)
+
+
 def _float(value, where: str, allowed: str) -> float:
     try:
         return float(value)

@@ -326,6 +326,42 @@ def _runs(flag: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(edges[::2].tolist(), edges[1::2].tolist()))
 
 
+def sliding_contact(mode: np.ndarray, breaking: np.ndarray, normal_force: np.ndarray, control_dt: float) -> dict:
+    """How well the sliding (breaking) finger kept its contact during gaits (eq. 9).
+
+    Eq. (9)'s force term is meant to keep the gaiting fingertip on the surface; the paper
+    allows "short-range jumps" (Sec. 4.2). Measured from the plant's tactile force of the
+    breaking finger on every gait tick.
+
+    Args:
+        mode: Controller mode per tick (n,) (:class:`stack.controller.Mode` values).
+        breaking: Breaking finger per tick (n,).
+        normal_force: Tactile normal force per tick and finger (n, 4) [N].
+        control_dt: Controller period [s].
+
+    Returns:
+        ``contact_fraction``: share of gait ticks on which the breaking finger touched
+        (force > 0; NaN without gait ticks); ``separations``: runs of consecutive gait
+        ticks of one finger without touch; ``separation_s_p50`` / ``separation_s_max``:
+        their median / longest duration [s] (``None`` without separations).
+    """
+    breaking = np.asarray(breaking)
+    idx = np.flatnonzero((np.asarray(mode) == int(Mode.GAIT)) & (breaking >= 0))
+    if idx.size == 0:
+        return {"contact_fraction": float("nan"), "separations": 0, "separation_s_p50": None,
+                "separation_s_max": None}
+    b = breaking[idx]
+    off = ~(np.asarray(normal_force)[idx, b] > 0)
+    # stretches of consecutive ticks of one finger's gait; separations are the runs of
+    # ``off`` within each (a gap spanning two gaits counts in both)
+    cut = np.flatnonzero((np.diff(idx) != 1) | (b[1:] != b[:-1])) + 1
+    lengths = [e - a for part in np.split(off, cut) for a, e in _runs(part)]
+    dur = np.array(lengths, float) * control_dt
+    return {"contact_fraction": float((~off).mean()), "separations": len(lengths),
+            "separation_s_p50": float(np.median(dur)) if dur.size else None,
+            "separation_s_max": float(dur.max()) if dur.size else None}
+
+
 def fault_summary(s: dict, control_dt: float) -> dict:
     """Contact and solver/numeric fault figures of a run (issue #8), from the series
     alone (so a run over a transport gets the same): see the "Faults" part of
@@ -468,6 +504,7 @@ def summarize(spec: ExperimentSpec, s: dict) -> dict:
     return {
         "object": spec.object.shape,
         "object_spec": dataclasses.asdict(spec.object),
+        "contact_spec": dataclasses.asdict(spec.contact),
         "solver": cc.solver,
         "gaits": cc.task.gaits,
         "duration_s": spec.duration,
@@ -492,6 +529,7 @@ def summarize(spec: ExperimentSpec, s: dict) -> dict:
                                                       if own.manipulability.size else float("nan")),
         "own_quality_gain_mean": float(np.mean(own_q)) if own_q.size else float("nan"),
         "own_quality_gain_positive_fraction": float(np.mean(own_q > 0)) if own_q.size else float("nan"),
+        "sliding": sliding_contact(mode, s["breaking"], s["normal_force"], cc.control_dt),
         "lp_failures": int((~s["lp_ok"]).sum()),
         "qp_failures": int((~s["qp_ok"]).sum()),
         "lp_repaired": int(s["lp_repaired"].sum()),

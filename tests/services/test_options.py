@@ -49,3 +49,23 @@ def test_scenario_push_direction_and_a_zero_one_refused(tmp_path):
     assert spec.disturbance_direction == (1.0, 1.0, 0.0)
     with pytest.raises(ConfigError, match="disturbance_direction must be a non-zero vector"):
         build_spec(parse(["--disturbance-direction", "0", "0", "0"]))
+
+
+def test_scenario_contact_table(tmp_path):
+    import pytest
+
+    from stack.config import ConfigError
+    from stack.plant import ContactSpec
+
+    scen = tmp_path / "s.toml"
+    scen.write_text("[contact]\nsolref = [0.004, 1.0]\ncondim = 3\n")
+    spec = build_spec(parse(["--scenario", str(scen)]))
+    assert spec.contact == ContactSpec(solref=(0.004, 1.0), condim=3)
+    assert build_spec(parse([])).contact == ContactSpec()  # no table: the defaults
+    for text, message in (("[contact]\nsolref = [0.004]\n", r"contact.solref: expected 2 numbers"),
+                          ("[contact]\nstiffness = 1.0\n", r"contact: unknown key\(s\) \['stiffness'\]"),
+                          ("[contact]\nsolref = [-0.02, 1.0]\n", r"contact: .*solref"),
+                          ("contact = 0.02\n", r"contact: expected a table")):
+        scen.write_text(text)
+        with pytest.raises(ConfigError, match=message):
+            build_spec(parse(["--scenario", str(scen)]))

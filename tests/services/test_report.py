@@ -58,6 +58,11 @@ def test_summary_rows_format_units():
     assert rows["controller tick p50 / p99 / max"] == "490 / 5006 / 80000 µs"
     assert rows["dropped"] == "no" and rows["tracking lost at"] == "—" and rows["gaits / aborted"] == "36 / 1"
     assert fmt(float("nan"), "mm") == "—"
+    sliding = dict(summary_rows({"sliding": {"contact_fraction": 0.694, "separations": 1646,
+                                             "separation_s_p50": 0.004, "separation_s_max": 0.022}}))
+    assert sliding["sliding finger touching (share of gait ticks, eq. 9)"] == "69.4 %"
+    assert sliding["sliding finger separations"] == "1646"
+    assert sliding["sliding finger separation median / longest"] == "4 ms / 22 ms"
 
 
 def test_summary_rows_of_a_push():

@@ -195,21 +195,23 @@ def test_push_with_a_mass_error_is_ridden_out_and_recovered():
 
 
 def test_push_during_a_gait_aborts_it():
-    """A 2 N push 0.3 s long that comes while a gait runs (its start ≈ 4.5 s): once the
-    object is off track (here by its velocity error, 18 ms into the push: measured), the
-    gait is aborted and no other starts until the object has been back on track for
-    track_dwell."""
+    """A 2 N push 0.3 s long that comes while a gait runs (measured: finger 1 from 4.27 s,
+    it would end at 4.80 s): once the object is off track (here 18 ms into the push:
+    measured), the gait is aborted and no other starts until the object has been back on
+    track for track_dwell."""
     from stack.controller import FAULT_BITS, GAIT_EVENTS
 
     spec = ExperimentSpec(duration=6.0, controller=ControllerConfig(solver="piqp"), disturbance_n=2.0,
-                          disturbance_at=4.8, disturbance_duration=0.3)
+                          disturbance_at=4.5, disturbance_duration=0.3)
     result = run_experiment(spec)
     series = result.series
     assert not result.summary["dropped"]
     ev, t = series["gait_event"], series["t"]
     off = (series["faults"] & FAULT_BITS["off_track"]) != 0
+    starts = np.flatnonzero(ev == GAIT_EVENTS["start"])
+    assert any(t[i] < 4.5 for i in starts)  # a gait is running when the push comes
     aborts = np.flatnonzero(ev == GAIT_EVENTS["abort"])
-    assert any(4.8 <= t[i] <= 5.1 and off[i] for i in aborts)
+    assert any(4.5 <= t[i] <= 4.8 and off[i] for i in aborts)
     _off_track_invariants(spec, series)
 
 

@@ -144,3 +144,27 @@ def test_direction_label():
     assert direction_label((1.0, 1.0, 0.0)) == "(0.71, 0.71, 0)"
     with pytest.raises(ValueError, match="non-zero 3-vector"):
         direction_label((0.0, 0.0, 0.0))
+
+
+def test_sliding_contact_by_construction():
+    from stack.controller import Mode
+    from stack.experiment import sliding_contact
+
+    g, h = int(Mode.GAIT), int(Mode.HOLD)
+    # ticks:         0  1  2  3  4  5  6  7  8  9 10
+    mode = np.array([h, g, g, g, g, g, h, g, g, g, h])
+    breaking = np.array([-1, 2, 2, 2, 2, 2, -1, 0, 0, 1, -1])
+    force = np.ones((11, 4))
+    force[[2, 3, 5], 2] = 0.0  # finger 2 off for 2 ticks, touches, off for 1 (end of its gait)
+    force[[8, 9], 0] = 0.0  # finger 0 off at tick 8; tick 9 is finger 1's gait (finger 1 touches)
+    force[0, 2] = force[6, 2] = 0.0  # not gait ticks: not counted
+    out = sliding_contact(mode, breaking, force, 0.002)
+    assert out["contact_fraction"] == pytest.approx(4 / 8)
+    assert out["separations"] == 3
+    assert out["separation_s_p50"] == pytest.approx(0.002)
+    assert out["separation_s_max"] == pytest.approx(0.004)
+    # a gap across two consecutive gaits of different fingers counts once in each
+    force[9, 1] = 0.0
+    assert sliding_contact(mode, breaking, force, 0.002)["separations"] == 4
+    none = sliding_contact(np.full(5, h), np.full(5, -1), np.ones((5, 4)), 0.002)
+    assert none["separations"] == 0 and np.isnan(none["contact_fraction"]) and none["separation_s_p50"] is None

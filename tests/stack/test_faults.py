@@ -385,7 +385,7 @@ def test_holding_finger_pulled_off_mid_gait_aborts_and_the_object_stays_held():
     _held(loop, t0, z0)  # measured: 2.8 mm, 5.5 mrad, no drop
 
 
-#: Re-grasp bound after two fingers are pulled off [s] (measured 0.28 s / 0.16 s).
+#: Re-grasp bound after two fingers are pulled off [s] (measured 0.18 s / 0.05 s).
 REGRASP_S = 0.5
 
 
@@ -400,10 +400,18 @@ def test_two_fingers_pulled_off_lost_then_regrasped(pair):
     lg = loop.log()
     w = loop.window(t0)
     lost = np.flatnonzero(w["mode"] == Mode.LOST)
-    assert lost.size and w["t"][lost[0]] - t0 < 0.01  # LOST within 10 ms (measured 4 / 2 ms)
+    # LOST on the first tick with fewer than 3 contacts; the pull takes them off within
+    # 20 ms (measured 12 ms for both pairs on the compliant default contact, 4 / 2 ms on
+    # the stiff solref 0.004 used before: a pressed fingertip pad must unload first)
+    few = np.flatnonzero(w["n_contact"] < 3)
+    assert lost.size and few.size and lost[0] == few[0]
+    assert w["t"][lost[0]] - t0 < 0.02
     t_back = w["t"][lost[-1] + 1]
     assert t_back - t0 < REGRASP_S and w["mode"][lost[-1] + 1] == Mode.HOLD
-    assert w["n_contact"][-1] == 4 and w["mode"][-1] in (Mode.HOLD, Mode.GAIT)
+    # all four touch again after the re-grasp; at the end it holds or gaits (a gaiting
+    # finger may be off the surface for a tick: eq. (9)'s "short-range jumps")
+    assert (w["n_contact"][lost[-1] + 1:] == 4).any()
+    assert w["n_contact"][-1] >= 3 and w["mode"][-1] in (Mode.HOLD, Mode.GAIT)
     c = loop.ctrl.counters
     assert c["lost_episodes"] >= 1 and c["regrasps"] == c["lost_episodes"]
     assert c["lost_ticks"] == lost.size
@@ -413,9 +421,9 @@ def test_two_fingers_pulled_off_lost_then_regrasped(pair):
     assert figs["torque_clips"] == c["torque_clips"]
     loop.assert_output_safe()
     if pair == (0, 2):  # the two others pinch it: held
-        assert c["lost_episodes"] == 1  # measured: 1 episode, 0.28 s, 0.7 mm drop, 1.7 mm
+        assert c["lost_episodes"] == 1  # measured: 1 episode, 0.18 s, 1.4 mm drop, 1.7 mm
         assert z0 - w["z"].min() < HELD_DROP and w["pos_err"].max() < HELD_POS
-    else:  # it slips until re-grasped: ≈ 8 mm down, 0.13 rad off, then recovered
+    else:  # it slips until re-grasped: ≈ 8 mm down, 0.14 rad off, then recovered
         assert z0 - w["z"].min() < 0.01 and abs(w["z"][-1] - z0) < HELD_DROP
         assert w["ori_err"].max() < 0.2 and w["ori_err"][-1] < HELD_ORI
 
