@@ -96,10 +96,11 @@ def render(meta: dict, results: list, extra: dict) -> str:
         "ΔQ: Q at the end minus Q at the start of each completed gait (includes the holders' manipulability, which "
         "keeps changing as they turn with the object); 'ΔQ_b': the part of ΔQ that eq. (5)-(8) optimise, Q as a "
         "function of the breaking finger's state, w1 ΔQ_o + w2 Δ(its own term of Q_h) "
-        "(`stack.experiment.breaking_finger_gains`).", "",
+        "(`stack.experiment.breaking_finger_gains`). 'Touching': share of gait ticks on which the sliding "
+        "finger's tactile force is above 0 (eq. 9 keeps it on the surface; `stack.experiment.sliding_contact`).", "",
         "| run | rotation tracked / final [rad] | dropped | max pos err [mm] | max ori err [mrad] | gaits | Q̇>0 share | "
-        "mean ΔQ per gait | ΔQ>0 share | ΔQ_b>0 share | tick p50 / p99 [µs] (CPU-time p99) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "mean ΔQ per gait | ΔQ>0 share | ΔQ_b>0 share | touching | tick p50 / p99 [µs] (CPU-time p99) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, s in results:
         lines.append(
@@ -108,7 +109,8 @@ def render(meta: dict, results: list, extra: dict) -> str:
             f"{_err(s, 'max_position_error_m')} | {_err(s, 'max_orientation_error_rad')} | "
             f"{s['gait_count']} | {fmt(s['qdot_positive_fraction'], nd=3)} | "
             f"{fmt(s['quality_gain_mean'], 1e4, 2, ' e-4')} | {fmt(s['quality_gain_positive_fraction'], nd=2)} | "
-            f"{fmt(s['own_quality_gain_positive_fraction'], nd=2)} | {s['tick_us']['p50']:.0f} / {s['tick_us']['p99']:.0f} "
+            f"{fmt(s['own_quality_gain_positive_fraction'], nd=2)} | "
+            f"{fmt((s.get('sliding') or {}).get('contact_fraction'), nd=2)} | {s['tick_us']['p50']:.0f} / {s['tick_us']['p99']:.0f} "
             f"({s['tick_cpu_us']['p99']:.0f}) |")
     lines.append("")
     pushed = [(name, s) for name, s in results if s.get("push")]

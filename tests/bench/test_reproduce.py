@@ -1,0 +1,30 @@
+"""bench/reproduce.py renders its report from summaries, old ones (no 'sliding') too."""
+
+import importlib.util
+from pathlib import Path
+
+_spec = importlib.util.spec_from_file_location("reproduce", Path(__file__).parents[2] / "bench" / "reproduce.py")
+reproduce = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(reproduce)
+
+META = {"solvers": ["piqp"], "duration": 40.0, "machine": "x86_64", "cores": 2, "python": "3.11", "jobs": 2,
+        "when": "now"}
+
+
+def _summary(**extra):
+    s = {"rotation_tracked_rad": 7.6, "rotation_rad": 7.61, "dropped": False, "first_lost_s": None,
+         "max_position_error_m": 0.0038, "max_orientation_error_rad": 0.0048, "gait_count": 35,
+         "qdot_positive_fraction": 0.999, "quality_gain_mean": 3.2e-4, "quality_gain_positive_fraction": 0.91,
+         "own_quality_gain_positive_fraction": 1.0, "tick_us": {"p50": 539.0, "p99": 821.0},
+         "tick_cpu_us": {"p99": 802.0}, "push": None}
+    s.update(extra)
+    return s
+
+
+def test_the_touching_column():
+    new = _summary(sliding={"contact_fraction": 0.694, "separations": 1646})
+    row = next(line for line in reproduce.render(META, [("cyl", new)], {}).splitlines() if line.startswith("| cyl"))
+    assert row.split(" | ")[10] == "0.69"
+    old = next(line for line in reproduce.render(META, [("cyl", _summary())], {}).splitlines()
+               if line.startswith("| cyl"))
+    assert old.split(" | ")[10] == "—"
