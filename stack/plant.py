@@ -103,11 +103,13 @@ class ContactSpec:
         condim: Contact dimensionality (MuJoCo: 1, 3, 4 or 6).
         torsional: Torsional friction coefficient [m].
         solref: (time constant [s], damping ratio [1]) of the contact softness, both > 0.
-            Default (0.02, 1.0): MuJoCo's own default (the paper ran in MuJoCo and gives no
-            contact settings), a compliant fingertip: ≈ 0.5 mm deep at the holders' 3.3 N.
-            The earlier (0.004, 1.0) (≈ 0.04 mm) made the sliding finger of eq. (9) hop:
-            its tactile force was 0 on 64 % of gait ticks, and 31 % with this default
-            (40 s cylinder runs; see the README named above).
+            Default (0.01, 1.0): a compliant fingertip, ≈ 0.2 mm deep at the holders'
+            3.3 N. Stiffer, (0.004, 1.0) (used until 2026-12-18, ≈ 0.04 mm), the sliding
+            finger of eq. (9) hops: tactile force 0 on 64 % of gait ticks, 46 % with this
+            default; MuJoCo's default (0.02, 1.0) (≈ 0.5 mm) gives 31 %, but there the tips
+            sink so deep that a wound-up finger's distal link rests on the 20 % larger
+            ellipsoid and its tip cannot get back onto the surface (stuck for 50 s in 3
+            of 5 90 s runs, 2 dropped). See urdf/hand4/README.md for the measurements.
         solimp: (d_min, d_max, width [m], midpoint, power): d_min, d_max, midpoint in
             (0, 1), width > 0, power ≥ 1.
         cone: Friction cone, ``"elliptic"`` or ``"pyramidal"``.
@@ -117,7 +119,7 @@ class ContactSpec:
 
     condim: int = spec_field(4, (1, 3, 4, 6))
     torsional: float = spec_field(0.005, NON_NEGATIVE)
-    solref: tuple[float, float] = spec_field((0.02, 1.0), POSITIVE)
+    solref: tuple[float, float] = spec_field((0.01, 1.0), POSITIVE)
     solimp: tuple[float, float, float, float, float] = spec_field((0.95, 0.99, 0.001, 0.5, 2.0), POSITIVE)
     cone: str = spec_field("elliptic", ("elliptic", "pyramidal"))
     impratio: float = spec_field(10.0, POSITIVE)

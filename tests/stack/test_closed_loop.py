@@ -195,10 +195,10 @@ def test_push_with_a_mass_error_is_ridden_out_and_recovered():
 
 
 def test_push_during_a_gait_aborts_it():
-    """A 2 N push 0.3 s long that comes while a gait runs (measured: finger 1 from 4.27 s,
-    it would end at 4.80 s): once the object is off track (here 18 ms into the push:
-    measured), the gait is aborted and no other starts until the object has been back on
-    track for track_dwell."""
+    """A 2 N push 0.3 s long that comes while a gait runs (measured: finger 1's, from
+    4.44 s): once the object is off track (here 18 ms into the push: measured), the gait
+    is aborted and no other starts until the object has been back on track for
+    track_dwell."""
     from stack.controller import FAULT_BITS, GAIT_EVENTS
 
     spec = ExperimentSpec(duration=6.0, controller=ControllerConfig(solver="piqp"), disturbance_n=2.0,

@@ -385,7 +385,7 @@ def test_holding_finger_pulled_off_mid_gait_aborts_and_the_object_stays_held():
     _held(loop, t0, z0)  # measured: 2.8 mm, 5.5 mrad, no drop
 
 
-#: Re-grasp bound after two fingers are pulled off [s] (measured 0.18 s / 0.05 s).
+#: Re-grasp bound after two fingers are pulled off [s] (measured 0.20 s / 0.08 s).
 REGRASP_S = 0.5
 
 
@@ -401,8 +401,8 @@ def test_two_fingers_pulled_off_lost_then_regrasped(pair):
     w = loop.window(t0)
     lost = np.flatnonzero(w["mode"] == Mode.LOST)
     # LOST on the first tick with fewer than 3 contacts; the pull takes them off within
-    # 20 ms (measured 12 ms for both pairs on the compliant default contact, 4 / 2 ms on
-    # the stiff solref 0.004 used before: a pressed fingertip pad must unload first)
+    # 20 ms (measured 8 ms for both pairs on the default contact, solref 0.01; 12 ms with
+    # 0.02, 4 / 2 ms with 0.004: a pressed fingertip pad must unload first)
     few = np.flatnonzero(w["n_contact"] < 3)
     assert lost.size and few.size and lost[0] == few[0]
     assert w["t"][lost[0]] - t0 < 0.02
@@ -421,9 +421,9 @@ def test_two_fingers_pulled_off_lost_then_regrasped(pair):
     assert figs["torque_clips"] == c["torque_clips"]
     loop.assert_output_safe()
     if pair == (0, 2):  # the two others pinch it: held
-        assert c["lost_episodes"] == 1  # measured: 1 episode, 0.18 s, 1.4 mm drop, 1.7 mm
+        assert c["lost_episodes"] == 1  # measured: 1 episode, 0.20 s, 0.9 mm drop, 1.4 mm
         assert z0 - w["z"].min() < HELD_DROP and w["pos_err"].max() < HELD_POS
-    else:  # it slips until re-grasped: ≈ 8 mm down, 0.14 rad off, then recovered
+    else:  # it slips until re-grasped: ≈ 7 mm down, 0.15 rad off, then recovered
         assert z0 - w["z"].min() < 0.01 and abs(w["z"][-1] - z0) < HELD_DROP
         assert w["ori_err"].max() < 0.2 and w["ori_err"][-1] < HELD_ORI
 
