@@ -69,3 +69,10 @@ def test_scenario_contact_table(tmp_path):
         scen.write_text(text)
         with pytest.raises(ConfigError, match=message):
             build_spec(parse(["--scenario", str(scen)]))
+
+
+def test_the_bench_contact_scenario_loads():
+    from pathlib import Path
+
+    scen = Path(__file__).parents[2] / "bench" / "scenarios" / "contact_stiff.toml"
+    assert build_spec(parse(["--scenario", str(scen)])).contact.solref == (0.004, 1.0)
