@@ -371,10 +371,12 @@ class TaskConfig:
             and the first gait after the push lost the object. Push map
             (``bench/results/disturbance.md``, 18 pushes of 2-4 N, mass error 25 %), before
             ``pause_wound`` existed: gate and pause held all 18, the gate without the pause
-            11 (the ellipsoid 2 of 9), no gate 15; with ``pause_wound`` all three hold all
-            18 (without this pause the rotation goes further, 6.7-7.6 rad; the gate still
-            halves the contact losses and the longest recovery). The pause costs the
-            rotation the time off track (6.6-6.9 rad in 40 s instead of 7.6 with a push).
+            11 (the ellipsoid 2 of 9), no gate 15; with ``pause_wound`` all three held all
+            18 (fingertip contact solref 0.004). With the compliant contact (0.01, since
+            2026-12-18): gate and pause 18 of 18 without a contact loss, without this pause
+            18 (6.9-7.6 rad; two cells out of bounds again later, in gaits), without the
+            gate 16. The pause costs the rotation the time off track (6.7-6.9 rad in 40 s
+            instead of 7.6 with a push).
         pause_wound: Ours: with gaits on, while the hand's manipulability Q_h (eq. 1,
             dimensionless, whatever the object's size) is below this, the desired motion
             stands still (as for ``pause_off_track``) and gaits start whatever Q (eq. 3)
@@ -385,7 +387,9 @@ class TaskConfig:
             Measured (90 s runs, default otherwise): without it the default ellipsoid drops
             at 56 s and the ellipsoid 20 % larger at 20 s (Q_h −0.2 just before), while the
             20 % smaller one settles at Q_h ≈ −0.13; with −0.16 all three hold (17.19,
-            15.20 and 17.60 rad). Raising ``QualityConfig.w2`` instead (0.12) held the large
+            15.20 and 17.60 rad). (Measured with the stiff fingertip contact, solref 0.004;
+            with the compliant default, 0.01, the default ellipsoid no longer reaches the
+            floor in 90 s, 17.60 rad, and the large one waits 7 s of its 90, 16.22 rad.) Raising ``QualityConfig.w2`` instead (0.12) held the large
             one only until 62 s and dropped the small one at 20 s: Q_o scales with the
             object's size², Q_h does not.
         pause_wound_hysteresis: How far above ``pause_wound`` Q_h must rise before the
