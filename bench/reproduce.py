@@ -110,8 +110,8 @@ def render(meta: dict, results: list, extra: dict) -> str:
             f"{s['gait_count']} | {fmt(s['qdot_positive_fraction'], nd=3)} | "
             f"{fmt(s['quality_gain_mean'], 1e4, 2, ' e-4')} | {fmt(s['quality_gain_positive_fraction'], nd=2)} | "
             f"{fmt(s['own_quality_gain_positive_fraction'], nd=2)} | "
-            f"{fmt((s.get('sliding') or {}).get('contact_fraction'), nd=2)} | {s['tick_us']['p50']:.0f} / {s['tick_us']['p99']:.0f} "
-            f"({s['tick_cpu_us']['p99']:.0f}) |")
+            f"{fmt((s.get('sliding') or {}).get('contact_fraction'), nd=2)} | "
+            f"{s['tick_us']['p50']:.0f} / {s['tick_us']['p99']:.0f} ({s['tick_cpu_us']['p99']:.0f}) |")
     lines.append("")
     pushed = [(name, s) for name, s in results if s.get("push")]
     if pushed:

@@ -85,8 +85,8 @@ def fmt(v, kind: str) -> str:
         return "—"
     if kind == "int":
         return f"{int(v)}"
-    return {"mm": f"{v * 1e3:.2f} mm", "mrad": f"{v * 1e3:.2f} mrad", "s": f"{v:.2f} s", "ms": f"{v * 1e3:.0f} ms", "rad": f"{v:.3f} rad",
-            "pct": f"{v * 100:.1f} %", "us": f"{v:.0f} µs", "e3": f"{v * 1e3:+.3f}×10⁻³", "N": f"{v:g} N"}.get(
+    return {"mm": f"{v * 1e3:.2f} mm", "mrad": f"{v * 1e3:.2f} mrad", "s": f"{v:.2f} s", "ms": f"{v * 1e3:.0f} ms",
+            "rad": f"{v:.3f} rad", "pct": f"{v * 100:.1f} %", "us": f"{v:.0f} µs", "e3": f"{v * 1e3:+.3f}×10⁻³", "N": f"{v:g} N"}.get(
         kind, f"{v:g}")
 
 

@@ -381,17 +381,18 @@ class TaskConfig:
             dimensionless, whatever the object's size) is below this, the desired motion
             stands still (as for ``pause_off_track``) and gaits start whatever Q (eq. 3)
             until they have raised Q_h above ``pause_wound + pause_wound_hysteresis``
-            (fault bit ``wound``). ``None``: never. Why: each gait must re-place its finger by as much
-            as the object turned since that finger's last gait; where the gaits cannot keep
-            up, the holders wind round with the object and Q_h falls until the grasp fails.
-            Measured (90 s runs, default otherwise): without it the default ellipsoid drops
-            at 56 s and the ellipsoid 20 % larger at 20 s (Q_h −0.2 just before), while the
-            20 % smaller one settles at Q_h ≈ −0.13; with −0.16 all three hold (17.19,
-            15.20 and 17.60 rad). (Measured with the stiff fingertip contact, solref 0.004;
-            with the compliant default, 0.01, the default ellipsoid no longer reaches the
-            floor in 90 s, 17.60 rad, and the large one waits 7 s of its 90, 16.22 rad.) Raising ``QualityConfig.w2`` instead (0.12) held the large
-            one only until 62 s and dropped the small one at 20 s: Q_o scales with the
-            object's size², Q_h does not.
+            (fault bit ``wound``). ``None``: never. Why: each gait must re-place its finger
+            by as much as the object turned since that finger's last gait; where the gaits
+            cannot keep up, the holders wind round with the object and Q_h falls until the
+            grasp fails. Measured (90 s runs, default otherwise, stiff fingertip contact
+            solref 0.004): without it the default ellipsoid drops at 56 s and the ellipsoid
+            20 % larger at 20 s (Q_h −0.2 just before), while the 20 % smaller one settles
+            at Q_h ≈ −0.13; with −0.16 all three hold (17.19, 15.20 and 17.60 rad). Raising
+            ``QualityConfig.w2`` instead (0.12) held the large one only until 62 s and
+            dropped the small one at 20 s: Q_o scales with the object's size², Q_h does not.
+            With the compliant default contact (0.01) the default ellipsoid no longer
+            reaches the floor in 90 s (17.60 rad); the large one waits 7 s of its 90
+            (16.22 rad).
         pause_wound_hysteresis: How far above ``pause_wound`` Q_h must rise before the
             motion goes on [1].
     """

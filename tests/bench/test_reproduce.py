@@ -1,11 +1,6 @@
 """bench/reproduce.py renders its report from summaries, old ones (no 'sliding') too."""
 
-import importlib.util
-from pathlib import Path
-
-_spec = importlib.util.spec_from_file_location("reproduce", Path(__file__).parents[2] / "bench" / "reproduce.py")
-reproduce = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(reproduce)
+from bench import reproduce
 
 META = {"solvers": ["piqp"], "duration": 40.0, "machine": "x86_64", "cores": 2, "python": "3.11", "jobs": 2,
         "when": "now"}
