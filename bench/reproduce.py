@@ -20,7 +20,7 @@ from pathlib import Path
 
 from stack.config import ControllerConfig, config_from_dict
 from stack.experiment import ExperimentSpec, run_experiment
-from stack.plant import ObjectSpec
+from stack.plant import ContactSpec, ObjectSpec
 
 ROWS = [
     ("cylinder, gaits, proxsuite", {"solver": "proxsuite"}, {}, {}),
@@ -48,6 +48,11 @@ ROWS = [
     ("ellipsoid semi-axes +20 %, 90 s", {}, {"shape": "ellipsoid", "semi_axes": (0.0624, 0.0552, 0.0552)},
      {"duration": 90.0}),
     ("cylinder, 90 s", {}, {}, {"duration": 90.0}),
+    # a stress case, not the paper's: with MuJoCo's default (softer) contact a distal link
+    # lies on this object and a gaiting fingertip gets stuck behind it (GaitConfig.reacquire_stall)
+    ("ellipsoid semi-axes +20 %, mass 0.49 kg, MuJoCo's default contact (solref 0.02 s), 60 s", {},
+     {"shape": "ellipsoid", "semi_axes": (0.0624, 0.0552, 0.0552), "mass": 0.49},
+     {"duration": 60.0, "contact": ContactSpec(solref=(0.02, 1.0))}),
 ]
 
 
@@ -127,6 +132,17 @@ def render(meta: dict, results: list, extra: dict) -> str:
             lines.append(f"| {name} | {p['push_s'][0]:g}–{p['push_s'][1]:g} | "
                          f"{fmt(p['max_position_error_m'], 1e3)} / {fmt(p['max_orientation_error_rad'], 1e3)} | "
                          f"{rec} | {s['lost_episodes']} | {fmt(s.get('off_track_s'), nd=2)} |")
+        lines.append("")
+    reacq = [(name, s) for name, s in results if s.get("reacquire_ticks")]
+    if reacq:
+        lines += ["Rows in which a finger was off the surface for longer than `gait.reacquire_after` and moved back "
+                  "onto the object (`GaitConfig.reacquire_*`): the longest such stretch, and how often a stuck one "
+                  "(no closer for `reacquire_stall`) returned in joint space to the posture of its last touch; the "
+                  "time the hand was wound up (desired motion paused).", "",
+                  "| run | re-acquire ticks | longest [s] | stuck returns | wound [s] |", "|---|---|---|---|---|"]
+        for name, s in reacq:
+            lines.append(f"| {name} | {s['reacquire_ticks']} | {fmt(s.get('reacquire_s_max'), nd=2)} | "
+                         f"{s.get('reacquire_returns', '—')} | {fmt(s.get('wound_s'), nd=2)} |")
         lines.append("")
     if extra:
         lines += [f"Robustness over solvers (the same row with {', '.join(solvers)}; the closed loop is chaotic, "

@@ -51,6 +51,8 @@ SUMMARY_ROWS: tuple[tuple[str, str, str], ...] = (
     ("out again at (a later excursion)", "push.excursion_s", "s"),
     ("time off track (no gaits, desired motion paused)", "off_track_s", "s"),
     ("time the hand was wound up (desired motion paused, gaits on)", "wound_s", "s"),
+    ("finger off the surface re-acquiring: longest stretch", "reacquire_s_max", "s"),
+    ("stuck re-acquires returned to the last touching posture", "reacquire_returns", "int"),
     ("transport", "transport.mode", "str"),
     ("round trip p50 / p99", ("transport.round_trip_us.p50", "transport.round_trip_us.p99"), "us"),
     ("late ticks / safe-hold ticks", ("transport.late_ticks", "transport.safe_hold_ticks"), "int"),

@@ -230,6 +230,24 @@ class GaitConfig:
             contact; the tactile sensors are in the tips only, so the controller cannot
             see it) and pushed its abduction joint with 0.07 N·m against the 0.05 N·m of
             eq. (9): the tip drifted from 5 to 31 mm off its target in 4 s.
+        reacquire_stall, reacquire_progress: A re-acquiring fingertip that has not come
+            ``reacquire_progress`` [m] closer to its target for ``reacquire_stall`` [s] is
+            stuck (ours): it returns in joint space to the posture it last touched the
+            surface in (see ``reacquire_return_gain``). Measured (the 20 % larger ellipsoid,
+            mass 0.49 kg, MuJoCo's default contact ``solref`` 0.02 s, exact, 60 s): finger
+            2's distal link lay on the object when its gait started at 36.7 s; the tip left
+            the surface, and the Cartesian re-acquire straightened the finger (j3 42° → 0°,
+            a singular posture, q̇_des up to 1 rad/s) and pressed the link onto the object
+            for the remaining 23 s (the gait never ended; the hand stayed wound for 25.7 s,
+            6.48 rad in 60 s). The time bound is longer than the re-acquires after a push
+            (the target moves with the object; at ``reacquire_speed`` the tip closes 1 mm
+            in 50 ms).
+        reacquire_return_gain, reacquire_return_time: The stuck finger's joint-space
+            return: q̇_des = gain · (q_touch − q) [1/s], clipped into (8b), tracked by
+            eq. (9)'s velocity term without its force term (it would press the tip, and the
+            link lying on the object, along the old normal), for at most
+            ``reacquire_return_time`` [s] or until the posture is reached (every joint
+            within 0.02 rad); then the Cartesian re-acquire starts again from there.
         start_torque_fraction: Ours, not in the paper: a gait starts only if, on its first
             tick, the force QP (eq. 12) without the breaking finger gives every holding
             joint |τ| ≤ this fraction of its effort limit (URDF, 2 N·m); otherwise the
@@ -283,6 +301,10 @@ class GaitConfig:
     reacquire_depth: float = spec_field(0.005, POSITIVE)
     reacquire_standoff: float = spec_field(0.01, NON_NEGATIVE)
     reacquire_funnel: float = spec_field(0.01, POSITIVE)
+    reacquire_stall: float = spec_field(0.5, POSITIVE)
+    reacquire_progress: float = spec_field(0.001, POSITIVE)
+    reacquire_return_gain: float = spec_field(10.0, POSITIVE)
+    reacquire_return_time: float = spec_field(1.0, POSITIVE)
     start_torque_fraction: float = spec_field(0.5, Range(0.0, 1.0, hi_closed=True))
     start_retry_after: float = spec_field(0.2, NON_NEGATIVE)
     track_position_error: float = spec_field(0.01, POSITIVE)

@@ -76,7 +76,11 @@ non-finite torque.
   Instead it moves at ``gait.reacquire_speed`` toward where its fingertip last touched,
   carried along with the object's pose (vision), and presses along that contact's
   normal with eq. (9)'s force term until it touches again; a gait then ends as usual
-  [reacquire_ticks]. Ours, not in the paper (see :class:`stack.config.GaitConfig`).
+  [reacquire_ticks]. A re-acquiring fingertip that comes no closer for
+  ``gait.reacquire_stall`` is stuck (its distal link lying on the object, which the
+  fingertip's tactile sensor does not see): it returns in joint space to the posture it
+  last touched in, then re-acquires again [reacquire_returns]. Ours, not in the paper
+  (see :class:`stack.config.GaitConfig`).
 """
 
 from __future__ import annotations
@@ -262,7 +266,12 @@ FAULT_BITS = {
     "gait_deferred": 512,  # a gait's holders would need too much torque: not started
     "off_track": 1024,  # the object is off its trajectory: no gait starts, a running one aborts
     "wound": 2048,  # the hand is wound up (Q_h below TaskConfig.pause_wound): the desired motion waits
+    "reacquire_return": 4096,  # a stuck re-acquiring finger returns to its last touching posture
 }
+
+#: A stuck finger's joint-space return ends when every joint is this close to the
+#: posture it last touched the surface in [rad] (GaitConfig.reacquire_return_*).
+RETURN_TOLERANCE = 0.02
 
 
 @dataclass
@@ -359,6 +368,7 @@ class DualStageController:
             "lp_fail_aborts": 0, "fallback_holds": 0, "fallback_hold_ticks": 0,
             "nonfinite_obs": 0, "math_faults": 0, "nonfinite_guards": 0, "torque_clips": 0,
             "kinematics_faults": 0, "reacquire_ticks": 0, "gait_deferrals": 0, "off_track_aborts": 0,
+            "reacquire_returns": 0,
         }
         #: Message of the last math fault ("" if none).
         self.last_fault = ""
@@ -372,6 +382,15 @@ class DualStageController:
         #: the object's frame (vision) (4, 3) [m], (4, 3) (NaN: never touched).
         self._anchor = np.full((4, 3), np.nan)
         self._anchor_n = np.full((4, 3), np.nan)
+        #: Per finger, its joint angles at its last contact (4, 3) [rad] (NaN: never).
+        self._touch_q = np.full((4, 3), np.nan)
+        #: Per finger, the re-acquire's progress (GaitConfig.reacquire_stall): the
+        #: closest it came to its target [m], when it last came reacquire_progress
+        #: closer [s] (older than _off_since: a new episode), since when it has been in
+        #: its joint-space return [s] (NaN: not returning).
+        self._reacq_best = np.full(4, np.inf)
+        self._reacq_t = np.full(4, np.nan)
+        self._return_since = np.full(4, np.nan)
         #: Per finger, until when it may not start a gait (its last one was deferred) [s].
         self._no_start_until = np.full(4, -np.inf)
         #: Since when the object has been on its trajectory (GaitConfig.track_*) [s].
@@ -442,9 +461,26 @@ class DualStageController:
         tip is off to the side, ``reacquire_depth`` inside once it is in front); never
         touched: horizontally toward the object's axis. q̇_des is the damped least-squares joint
         velocity of a fingertip velocity of ``reacquire_speed`` in that direction,
-        clipped into (8b); eq. (9) presses along that contact's normal. Adds the finger's
-        torque to ``tau`` and returns q̇_des (3,) [rad/s]."""
+        clipped into (8b); eq. (9) presses along that contact's normal. A fingertip that
+        has not come ``reacquire_progress`` closer to its target for ``reacquire_stall``
+        is stuck (e.g. its distal link lies on the object): for up to
+        ``reacquire_return_time`` it returns in joint space to the posture of its last
+        touch (eq. (9)'s velocity term only), then the above starts again. Adds the
+        finger's torque to ``tau`` and returns q̇_des (3,) [rad/s]."""
         g = self.config.gait
+        t = obs.t
+        sl = slice(3 * b, 3 * b + 3)
+        if not self._reacq_t[b] >= self._off_since[b]:  # NaN or an older episode: a new one
+            self._reacq_best[b] = math.inf
+            self._reacq_t[b] = t
+            self._return_since[b] = math.nan
+        if not diag.faults & FAULT_BITS["reacquire"]:
+            diag.faults |= FAULT_BITS["reacquire"]
+            self.counters["reacquire_ticks"] += 1
+        if not math.isnan(self._return_since[b]):
+            qdot_des = self._return(obs, c, b, qdot_b, tau, diag)
+            if qdot_des is not None:
+                return qdot_des
         tip = kin.tip_positions[b]
         if not math.isnan(self._anchor[b, 0]):
             n = R @ self._anchor_n[b]
@@ -461,6 +497,15 @@ class DualStageController:
             e[2] = 0.0
             n = -e
         dist = math.sqrt(e.dot(e))
+        if dist < self._reacq_best[b] - g.reacquire_progress:
+            self._reacq_best[b] = dist
+            self._reacq_t[b] = t
+        elif t - self._reacq_t[b] >= g.reacquire_stall - 1e-9 and not math.isnan(self._touch_q[b, 0]):
+            self._return_since[b] = t  # stuck: the joint-space return, from this tick on
+            qdot_des = self._return(obs, c, b, qdot_b, tau, diag)
+            if qdot_des is not None:
+                self.counters["reacquire_returns"] += 1
+                return qdot_des
         nn = math.sqrt(n.dot(n))
         if not (dist > 1e-9 and nn > 1e-9):  # degenerate (tip on the target): keep the last normal
             n = c.normals[b]
@@ -470,20 +515,43 @@ class DualStageController:
         J = kin.tip_jacobians[b]
         v = (g.reacquire_speed / dist) * e
         qdot_des = np.clip(J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(3), v), g.qdot_min, g.qdot_max)
-        if not diag.faults & FAULT_BITS["reacquire"]:
-            diag.faults |= FAULT_BITS["reacquire"]
-            self.counters["reacquire_ticks"] += 1
-        sl = slice(3 * b, 3 * b + 3)
         tau[sl] += self._press(b, c, qdot_b, qdot_des)
         return qdot_des
 
-    def _press(self, k: int, c: _Contacts, qdot: np.ndarray, qdot_des: np.ndarray) -> np.ndarray:
-        """Eq. (9) torque for finger k (without gravity); NaN (3,) if its data is invalid
-        (e.g. a NaN Jacobian): the output guard then keeps the finger's previous torque."""
+    def _return(self, obs: Observation, c: _Contacts, b: int, qdot_b: np.ndarray, tau: np.ndarray,
+                diag: Diagnostics) -> np.ndarray | None:
+        """The joint-space return of a stuck re-acquiring finger ``b`` (GaitConfig
+        ``reacquire_stall``, ``reacquire_return_*``): q̇_des = gain·(q_touch − q) clipped
+        into (8b), eq. (9)'s velocity term without its force term; adds the torque to
+        ``tau`` and returns q̇_des (3,) [rad/s]. ``None`` once the posture is reached
+        (every joint within :data:`RETURN_TOLERANCE`) or the return has lasted
+        ``reacquire_return_time``: the Cartesian re-acquire goes on, its stall timer
+        restarted."""
         g = self.config.gait
+        t = obs.t
+        sl = slice(3 * b, 3 * b + 3)
+        dq = self._touch_q[b] - obs.q[sl]
+        if (t - self._return_since[b] < g.reacquire_return_time - 1e-9
+                and np.abs(dq).max() > RETURN_TOLERANCE):
+            qdot_des = np.clip(g.reacquire_return_gain * dq, g.qdot_min, g.qdot_max)
+            diag.faults |= FAULT_BITS["reacquire_return"]
+            tau[sl] += self._press(b, c, qdot_b, qdot_des, press=False)
+            return qdot_des
+        self._return_since[b] = math.nan
+        self._reacq_best[b] = math.inf
+        self._reacq_t[b] = t
+        return None
+
+    def _press(self, k: int, c: _Contacts, qdot: np.ndarray, qdot_des: np.ndarray,
+               press: bool = True) -> np.ndarray:
+        """Eq. (9) torque for finger k (without gravity); ``press=False``: its velocity
+        term only (f_des = f_act = 0). NaN (3,) if its data is invalid (e.g. a NaN
+        Jacobian): the output guard then keeps the finger's previous torque."""
+        g = self.config.gait
+        f_des, f_act = (g.f_des, c.force[k]) if press else (0.0, 0.0)
         try:
             return planner.velocity_force_torque(
-                qdot_des, qdot, c.jacobians[k], c.normals[k], g.f_des, c.force[k], self.kv, self.kf,
+                qdot_des, qdot, c.jacobians[k], c.normals[k], f_des, f_act, self.kv, self.kf,
                 check=self._check,
             )
         except ValueError as exc:
@@ -584,6 +652,7 @@ class DualStageController:
         touch = c.in_contact[:, None]
         np.copyto(self._anchor, (kin.tip_positions - obs.object_pos) @ R, where=touch)  # Rᵀ(p − x_o)
         np.copyto(self._anchor_n, c.normals @ R, where=touch)
+        np.copyto(self._touch_q, q, where=touch)
         off = self._off_since
         off[c.in_contact] = np.nan
         off[~c.in_contact & np.isnan(off)] = obs.t

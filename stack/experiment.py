@@ -377,7 +377,10 @@ def fault_summary(s: dict, control_dt: float) -> dict:
       whose torque had non-finite entries replaced and ticks whose torque was saturated
       to the joint effort limits;
     - ``reacquire_ticks``: ticks in which a finger off the surface for too long moved
-      back toward where it last touched the object;
+      back toward where it last touched the object, ``reacquire_s_max``: the longest
+      stretch of such ticks [s] (0 without any); ``reacquire_returns``: stretches in
+      which a stuck one returned to the posture of its last touch
+      (``GaitConfig.reacquire_stall``), ``reacquire_return_ticks``: their ticks;
     - ``gait_deferrals``: gait starts taken back because the holders would have needed
       too much joint torque (``GaitConfig.start_torque_fraction``);
     - ``off_track_ticks``, ``off_track_s``: ticks (and their time [s]) with the object
@@ -394,6 +397,8 @@ def fault_summary(s: dict, control_dt: float) -> dict:
     hold = (faults & FAULT_BITS["fallback_hold"]) != 0
     off_track = int(((faults & FAULT_BITS["off_track"]) != 0).sum())
     wound = int(((faults & FAULT_BITS["wound"]) != 0).sum())
+    reacquire = (faults & FAULT_BITS["reacquire"]) != 0
+    returning = (faults & FAULT_BITS["reacquire_return"]) != 0
     return {
         "lost_episodes": len(lost_runs),
         "regrasps": int(sum(e < n and mode[e] == int(Mode.HOLD) for _, e in lost_runs)),
@@ -405,7 +410,10 @@ def fault_summary(s: dict, control_dt: float) -> dict:
         "nonfinite_guards": int(((faults & FAULT_BITS["nonfinite_guard"]) != 0).sum()),
         "torque_clips": int(((faults & FAULT_BITS["torque_clip"]) != 0).sum()),
         "kinematics_faults": int(((faults & FAULT_BITS["kinematics_fault"]) != 0).sum()),
-        "reacquire_ticks": int(((faults & FAULT_BITS["reacquire"]) != 0).sum()),
+        "reacquire_ticks": int(reacquire.sum()),
+        "reacquire_s_max": max(((e - b) * control_dt for b, e in _runs(reacquire)), default=0.0),
+        "reacquire_returns": len(_runs(returning)),
+        "reacquire_return_ticks": int(returning.sum()),
         "gait_deferrals": int(((faults & FAULT_BITS["gait_deferred"]) != 0).sum()),
         "off_track_ticks": off_track,
         "off_track_s": off_track * control_dt,

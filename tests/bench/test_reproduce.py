@@ -23,3 +23,13 @@ def test_the_touching_column():
     old = next(line for line in reproduce.render(META, [("cyl", _summary())], {}).splitlines()
                if line.startswith("| cyl"))
     assert old.split(" | ")[10] == "—"
+
+
+def test_the_reacquire_table_lists_rows_with_a_reacquire_only():
+    quiet = _summary(reacquire_ticks=0)
+    stuck = _summary(reacquire_ticks=2411, reacquire_s_max=4.79, reacquire_returns=4, wound_s=10.1)
+    text = reproduce.render(META, [("quiet", quiet), ("stuck", stuck)], {})
+    rows = [line for line in text.splitlines() if line.startswith("| stuck | 2411")]
+    assert rows == ["| stuck | 2411 | 4.79 | 4 | 10.10 |"]
+    assert not any(line.startswith("| quiet | 0") for line in text.splitlines())
+    assert "re-acquire ticks" not in reproduce.render(META, [("quiet", quiet)], {})

@@ -432,14 +432,16 @@ def test_fault_summary_counts_episodes():
     L, H, G = int(Mode.LOST), int(Mode.HOLD), int(Mode.GAIT)
     mode = np.array([0, H, H, L, L, H, G, L, L, L])
     hold = FAULT_BITS["fallback_hold"]
-    faults = np.array([0, hold, hold, 0, FAULT_BITS["nonfinite_obs"], hold, FAULT_BITS["reacquire"],
+    re, ret = FAULT_BITS["reacquire"], FAULT_BITS["reacquire_return"]
+    faults = np.array([0, hold, hold | re, 0, FAULT_BITS["nonfinite_obs"], hold | re, re | ret,
                        FAULT_BITS["torque_clip"] | FAULT_BITS["off_track"], FAULT_BITS["gait_deferred"],
                        FAULT_BITS["nonfinite_guard"] | FAULT_BITS["math_fault"] | FAULT_BITS["off_track"]
                        | FAULT_BITS["wound"]])
     s = fault_summary({"mode": mode, "faults": faults}, 0.002)
     assert s == {"lost_episodes": 2, "regrasps": 1, "lost_s_max": pytest.approx(0.006), "fallback_holds": 2,
                  "fallback_hold_s": pytest.approx(0.006), "nonfinite_obs": 1, "math_faults": 1,
-                 "nonfinite_guards": 1, "torque_clips": 1, "kinematics_faults": 0, "reacquire_ticks": 1,
+                 "nonfinite_guards": 1, "torque_clips": 1, "kinematics_faults": 0, "reacquire_ticks": 3,
+                 "reacquire_s_max": pytest.approx(0.004), "reacquire_returns": 1, "reacquire_return_ticks": 1,
                  "gait_deferrals": 1, "off_track_ticks": 2,
                  "off_track_s": pytest.approx(0.004), "wound_ticks": 1, "wound_s": pytest.approx(0.002)}
 
@@ -569,7 +571,8 @@ def test_reacquire_comes_back_along_the_contact_normal(side_mm, along):
     c = _Contacts(points=kin.tip_positions.copy(), normals=np.tile(n, (4, 1)),
                   jacobians=kin.point_jacobians(kin.tip_positions), in_contact=np.zeros(4, bool),
                   force=np.zeros(4))
-    obs = SimpleNamespace(object_pos=np.zeros(3))
+    ctrl._off_since[b] = 0.0
+    obs = SimpleNamespace(object_pos=np.zeros(3), t=g.reacquire_after, q=kin.q)
     qdot_des = ctrl._reacquire(obs, kin, c, np.eye(3), b, np.zeros(3), np.zeros(12), Diagnostics())
     v = kin.tip_jacobians[b] @ qdot_des
     w = min(1.0, side / g.reacquire_funnel)
@@ -583,3 +586,128 @@ def test_reacquire_comes_back_along_the_contact_normal(side_mm, along):
         np.testing.assert_allclose(v, -g.reacquire_speed * n, atol=tol)
     elif along is False:  # off to the side: mostly sideways, toward in front of the contact
         assert v @ t < 0 and abs(v @ n) < abs(v @ t)
+
+
+def _stuck_finger(gait: dict | None = None):
+    """A controller whose finger 0 left the surface at t = 0 with its last contact 20 mm
+    in front of the tip (along n = +x), last touched in a posture 0.2 rad away from the
+    present one (every joint); the tip does not move (static kinematics)."""
+    from stack.config import config_from_dict
+    from stack.controller import _Contacts
+
+    ctrl = DualStageController(config_from_dict({"solver": "exact", "gait": gait or {}}))
+    kin = ctrl.model.kinematics(start_configuration(ExperimentSpec(), ctrl.model))
+    n = np.array([1.0, 0.0, 0.0])
+    ctrl._anchor[0], ctrl._anchor_n[0] = kin.tip_positions[0] - 0.02 * n, n
+    q_touch = kin.q[:3] + np.array([0.2, -0.2, 0.2])
+    ctrl._touch_q[0] = q_touch
+    ctrl._off_since[0] = 0.0
+    c = _Contacts(points=kin.tip_positions.copy(), normals=np.tile(n, (4, 1)),
+                  jacobians=kin.point_jacobians(kin.tip_positions), in_contact=np.zeros(4, bool),
+                  force=np.zeros(4))
+    return ctrl, kin, c, q_touch
+
+
+def _reacquire_at(ctrl, kin, c, t: float, object_pos=None, q=None, qdot=None):
+    """One :meth:`DualStageController._reacquire` of finger 0 at time ``t`` [s]: (q̇_des,
+    finger 0's torque, diagnostics)."""
+    from types import SimpleNamespace
+
+    from stack.controller import Diagnostics
+
+    obs = SimpleNamespace(object_pos=np.zeros(3) if object_pos is None else object_pos, t=t,
+                          q=kin.q if q is None else q)
+    tau, d = np.zeros(12), Diagnostics()
+    qd = ctrl._reacquire(obs, kin, c, np.eye(3), 0, np.zeros(3) if qdot is None else qdot, tau, d)
+    return qd, tau[:3], d
+
+
+def test_stuck_reacquire_returns_to_the_posture_of_the_last_touch():
+    """A re-acquiring fingertip that comes no closer to its target for reacquire_stall
+    returns in joint space toward the posture it last touched in: q̇_des = gain·(q_touch − q)
+    clipped into (8b), eq. (9)'s velocity term only (no press along the old normal); after
+    reacquire_return_time without reaching it, the Cartesian re-acquire again, and the
+    next return only after another stall."""
+    ctrl, kin, c, q_touch = _stuck_finger()
+    g = ctrl.config.gait
+    dt = ctrl.config.control_dt
+    t0 = g.reacquire_after
+    ticks = np.arange(round((g.reacquire_stall + g.reacquire_return_time + g.reacquire_stall) / dt))
+    log = [(t0 + i * dt, *_reacquire_at(ctrl, kin, c, t0 + i * dt, qdot=np.full(3, 0.05))) for i in ticks]
+    ret = np.array([bool(d.faults & FAULT_BITS["reacquire_return"]) for _, _, _, d in log])
+    assert all(d.faults & FAULT_BITS["reacquire"] for _, _, _, d in log)
+    t = np.array([x[0] for x in log])
+    first = t[ret.argmax()]
+    # the stall is detected on the tick reacquire_stall after the first, which returns
+    # already; the return runs for reacquire_return_time
+    assert first == pytest.approx(t0 + g.reacquire_stall)
+    assert t[ret][-1] == pytest.approx(first + g.reacquire_return_time - dt)
+    assert ret.sum() == round(g.reacquire_return_time / dt)
+    assert ret[ret.argmax():ret.argmax() + ret.sum()].all()  # one stretch
+    assert ctrl.counters["reacquire_returns"] == 1
+    assert ctrl.counters["reacquire_ticks"] == len(log)
+    dq = q_touch - kin.q[:3]
+    kv = np.array(g.kv)
+    for ti, qd, tau, d in log:
+        if d.faults & FAULT_BITS["reacquire_return"]:
+            np.testing.assert_allclose(qd, np.clip(g.reacquire_return_gain * dq, g.qdot_min, g.qdot_max),
+                                       rtol=0, atol=1e-15)
+            np.testing.assert_allclose(tau, kv * (qd - 0.05), rtol=0, atol=1e-15)
+        else:  # the Cartesian re-acquire: toward the target in front (−n), not the posture
+            v = kin.tip_jacobians[0] @ qd
+            assert v[0] < 0 and abs(v[0]) > np.abs(v[1:]).max()
+    # back to the Cartesian re-acquire with a fresh stall timer: no second return yet
+    after = t > t[ret][-1]
+    assert not ret[after].any() and t[after][-1] - t[after][0] < g.reacquire_stall
+
+
+def test_reacquire_that_makes_progress_does_not_return():
+    """A fingertip that comes reacquire_progress closer to its target within every
+    reacquire_stall (here its target approaches it at 5 mm/s: the object moves toward
+    it) never switches to the joint-space return."""
+    ctrl, kin, c, _ = _stuck_finger()
+    g = ctrl.config.gait
+    dt = ctrl.config.control_dt
+    speed = 0.005  # [m/s]: 2.5 mm per reacquire_stall
+    for i in range(round(1.5 / dt)):
+        t = g.reacquire_after + i * dt
+        _, _, d = _reacquire_at(ctrl, kin, c, t, object_pos=np.array([speed * i * dt, 0.0, 0.0]))
+        assert not d.faults & FAULT_BITS["reacquire_return"], t
+    assert ctrl.counters["reacquire_returns"] == 0
+
+
+def test_reacquire_return_ends_at_the_posture_and_a_new_episode_starts_fresh():
+    """The return stops once every joint is within RETURN_TOLERANCE of the touching
+    posture (the Cartesian re-acquire goes on from there); a finger that touched and left
+    again starts a new episode: its stall timer from zero, no return pending."""
+    from stack.controller import RETURN_TOLERANCE
+
+    ctrl, kin, c, q_touch = _stuck_finger()
+    g = ctrl.config.gait
+    dt = ctrl.config.control_dt
+    t = g.reacquire_after
+    while not ctrl.counters["reacquire_returns"]:
+        _reacquire_at(ctrl, kin, c, t)
+        t += dt
+    q = kin.q.copy()
+    _, _, d = _reacquire_at(ctrl, kin, c, t, q=q)
+    assert d.faults & FAULT_BITS["reacquire_return"]
+    q[:3] = q_touch + 0.5 * RETURN_TOLERANCE
+    _, _, d = _reacquire_at(ctrl, kin, c, t + dt, q=q)
+    assert not d.faults & FAULT_BITS["reacquire_return"]
+    # touched and off again (a new _off_since): no return pending, a fresh stall timer
+    ctrl._return_since[0] = t  # as if it were returning when it touched
+    ctrl._off_since[0] = t + 1.0
+    t1 = t + 1.0 + g.reacquire_after
+    for i in range(round(g.reacquire_stall / dt)):
+        _, _, d = _reacquire_at(ctrl, kin, c, t1 + i * dt)
+        assert not d.faults & FAULT_BITS["reacquire_return"]
+
+
+def test_reacquire_config_is_validated():
+    """The new GaitConfig fields refuse non-positive values with a ConfigError."""
+    from stack.config import ConfigError, config_from_dict
+
+    for key in ("reacquire_stall", "reacquire_progress", "reacquire_return_gain", "reacquire_return_time"):
+        with pytest.raises(ConfigError, match=key):
+            config_from_dict({"gait": {key: 0.0}})
