@@ -76,7 +76,7 @@ non-finite torque.
   Instead it moves at ``gait.reacquire_speed`` toward where its fingertip last touched,
   carried along with the object's pose (vision), and presses along that contact's
   normal with eq. (9)'s force term until it touches again; a gait then ends as usual
-  [reacquire_ticks]. A re-acquiring fingertip that comes no closer for
+  [reacquire_ticks]. A re-acquiring fingertip that does not move toward its target for
   ``gait.reacquire_stall`` is stuck (its distal link lying on the object, which the
   fingertip's tactile sensor does not see): it returns in joint space to the posture it
   last touched in, then re-acquires again [reacquire_returns]. Ours, not in the paper
@@ -384,11 +384,11 @@ class DualStageController:
         self._anchor_n = np.full((4, 3), np.nan)
         #: Per finger, its joint angles at its last contact (4, 3) [rad] (NaN: never).
         self._touch_q = np.full((4, 3), np.nan)
-        #: Per finger, the re-acquire's progress (GaitConfig.reacquire_stall): the
-        #: closest it came to its target [m], when it last came reacquire_progress
-        #: closer [s] (older than _off_since: a new episode), since when it has been in
-        #: its joint-space return [s] (NaN: not returning).
-        self._reacq_best = np.full(4, np.inf)
+        #: Per finger, the re-acquire's progress (GaitConfig.reacquire_stall): where its
+        #: fingertip was (4, 3) [m] when it last had moved reacquire_progress toward its
+        #: target, and when [s] (older than _off_since: a new episode); since when it has
+        #: been in its joint-space return [s] (NaN: not returning).
+        self._reacq_from = np.full((4, 3), np.nan)
         self._reacq_t = np.full(4, np.nan)
         self._return_since = np.full(4, np.nan)
         #: Per finger, until when it may not start a gait (its last one was deferred) [s].
@@ -462,7 +462,7 @@ class DualStageController:
         touched: horizontally toward the object's axis. q̇_des is the damped least-squares joint
         velocity of a fingertip velocity of ``reacquire_speed`` in that direction,
         clipped into (8b); eq. (9) presses along that contact's normal. A fingertip that
-        has not come ``reacquire_progress`` closer to its target for ``reacquire_stall``
+        has not moved ``reacquire_progress`` toward its target for ``reacquire_stall``
         is stuck (e.g. its distal link lies on the object): for up to
         ``reacquire_return_time`` it returns in joint space to the posture of its last
         touch (eq. (9)'s velocity term only), then the above starts again. Adds the
@@ -470,18 +470,18 @@ class DualStageController:
         g = self.config.gait
         t = obs.t
         sl = slice(3 * b, 3 * b + 3)
+        tip = kin.tip_positions[b]
         if not self._reacq_t[b] >= self._off_since[b]:  # NaN or an older episode: a new one
-            self._reacq_best[b] = math.inf
+            self._reacq_from[b] = tip
             self._reacq_t[b] = t
             self._return_since[b] = math.nan
         if not diag.faults & FAULT_BITS["reacquire"]:
             diag.faults |= FAULT_BITS["reacquire"]
             self.counters["reacquire_ticks"] += 1
         if not math.isnan(self._return_since[b]):
-            qdot_des = self._return(obs, c, b, qdot_b, tau, diag)
+            qdot_des = self._return(obs, kin, c, b, qdot_b, tau, diag)
             if qdot_des is not None:
                 return qdot_des
-        tip = kin.tip_positions[b]
         if not math.isnan(self._anchor[b, 0]):
             n = R @ self._anchor_n[b]
             a = obs.object_pos + R @ self._anchor[b]  # fingertip centre at the last contact
@@ -497,12 +497,14 @@ class DualStageController:
             e[2] = 0.0
             n = -e
         dist = math.sqrt(e.dot(e))
-        if dist < self._reacq_best[b] - g.reacquire_progress:
-            self._reacq_best[b] = dist
+        # progress: how far the tip itself moved toward its target since the reference
+        # (not the distance, which a target moving away with a pushed object keeps up)
+        if dist > 1e-9 and (tip - self._reacq_from[b]).dot(e) >= g.reacquire_progress * dist:
+            self._reacq_from[b] = tip
             self._reacq_t[b] = t
         elif t - self._reacq_t[b] >= g.reacquire_stall - 1e-9 and not math.isnan(self._touch_q[b, 0]):
             self._return_since[b] = t  # stuck: the joint-space return, from this tick on
-            qdot_des = self._return(obs, c, b, qdot_b, tau, diag)
+            qdot_des = self._return(obs, kin, c, b, qdot_b, tau, diag)
             if qdot_des is not None:
                 self.counters["reacquire_returns"] += 1
                 return qdot_des
@@ -518,8 +520,8 @@ class DualStageController:
         tau[sl] += self._press(b, c, qdot_b, qdot_des)
         return qdot_des
 
-    def _return(self, obs: Observation, c: _Contacts, b: int, qdot_b: np.ndarray, tau: np.ndarray,
-                diag: Diagnostics) -> np.ndarray | None:
+    def _return(self, obs: Observation, kin: HandKinematics, c: _Contacts, b: int, qdot_b: np.ndarray,
+                tau: np.ndarray, diag: Diagnostics) -> np.ndarray | None:
         """The joint-space return of a stuck re-acquiring finger ``b`` (GaitConfig
         ``reacquire_stall``, ``reacquire_return_*``): q̇_des = gain·(q_touch − q) clipped
         into (8b), eq. (9)'s velocity term without its force term; adds the torque to
@@ -538,7 +540,7 @@ class DualStageController:
             tau[sl] += self._press(b, c, qdot_b, qdot_des, press=False)
             return qdot_des
         self._return_since[b] = math.nan
-        self._reacq_best[b] = math.inf
+        self._reacq_from[b] = kin.tip_positions[b]
         self._reacq_t[b] = t
         return None
 

@@ -608,13 +608,18 @@ def _stuck_finger(gait: dict | None = None):
     return ctrl, kin, c, q_touch
 
 
-def _reacquire_at(ctrl, kin, c, t: float, object_pos=None, q=None, qdot=None):
-    """One :meth:`DualStageController._reacquire` of finger 0 at time ``t`` [s]: (q̇_des,
-    finger 0's torque, diagnostics)."""
+def _reacquire_at(ctrl, kin, c, t: float, object_pos=None, q=None, qdot=None, tip_shift=None):
+    """One :meth:`DualStageController._reacquire` of finger 0 at time ``t`` [s], its
+    fingertip moved by ``tip_shift`` (3,) [m] if given: (q̇_des, finger 0's torque,
+    diagnostics)."""
     from types import SimpleNamespace
 
     from stack.controller import Diagnostics
 
+    if tip_shift is not None:
+        tips = kin.tip_positions.copy()
+        tips[0] += tip_shift
+        kin = dataclasses.replace(kin, tip_positions=tips)
     obs = SimpleNamespace(object_pos=np.zeros(3) if object_pos is None else object_pos, t=t,
                           q=kin.q if q is None else q)
     tau, d = np.zeros(12), Diagnostics()
@@ -661,19 +666,38 @@ def test_stuck_reacquire_returns_to_the_posture_of_the_last_touch():
     assert not ret[after].any() and t[after][-1] - t[after][0] < g.reacquire_stall
 
 
-def test_reacquire_that_makes_progress_does_not_return():
-    """A fingertip that comes reacquire_progress closer to its target within every
-    reacquire_stall (here its target approaches it at 5 mm/s: the object moves toward
-    it) never switches to the joint-space return."""
+@pytest.mark.parametrize("target_speed", [0.0, 0.01])
+def test_reacquire_that_makes_progress_does_not_return(target_speed):
+    """A fingertip that moves reacquire_progress toward its target within every
+    reacquire_stall (here at 5 mm/s along −n) never switches to the joint-space return,
+    also when the target recedes faster than that (a pushed object moving away at 10 mm/s:
+    the distance grows, the tip still follows)."""
     ctrl, kin, c, _ = _stuck_finger()
     g = ctrl.config.gait
     dt = ctrl.config.control_dt
     speed = 0.005  # [m/s]: 2.5 mm per reacquire_stall
+    n = np.array([1.0, 0.0, 0.0])
     for i in range(round(1.5 / dt)):
         t = g.reacquire_after + i * dt
-        _, _, d = _reacquire_at(ctrl, kin, c, t, object_pos=np.array([speed * i * dt, 0.0, 0.0]))
+        _, _, d = _reacquire_at(ctrl, kin, c, t, object_pos=-target_speed * i * dt * n,
+                                tip_shift=-speed * i * dt * n)
         assert not d.faults & FAULT_BITS["reacquire_return"], t
     assert ctrl.counters["reacquire_returns"] == 0
+
+
+def test_reacquire_moving_away_from_its_target_returns():
+    """A fingertip that moves, but away from its target (the stuck finger of
+    GaitConfig.reacquire_stall straightened and slid outward), is stuck as well."""
+    ctrl, kin, c, _ = _stuck_finger()
+    g = ctrl.config.gait
+    dt = ctrl.config.control_dt
+    n = np.array([1.0, 0.0, 0.0])
+    t, i = g.reacquire_after, 0
+    while not ctrl.counters["reacquire_returns"] and i < 1000:
+        _reacquire_at(ctrl, kin, c, t, tip_shift=0.005 * i * dt * n)
+        t, i = t + dt, i + 1
+    assert ctrl.counters["reacquire_returns"] == 1
+    assert t - dt - g.reacquire_after == pytest.approx(g.reacquire_stall)
 
 
 def test_reacquire_return_ends_at_the_posture_and_a_new_episode_starts_fresh():
