@@ -242,7 +242,9 @@ class GaitConfig:
             for the remaining 23 s (the gait never ended; the hand stayed wound for 25.7 s,
             6.48 rad in 60 s). With the return: touching again after 4.8 s (4 returns;
             each got it closer, j2 blocked 2° short by the link), 9.58 rad, wound 10.1 s,
-            with piqp, proxsuite and exact alike (``bench/reproduce.py``, last row); a
+            with piqp, proxsuite and exact alike (``bench/reproduce.py``, last row); in
+            90 s runs (mass 0.5 / 0.49 kg × the three solvers) 6 of 6 held, 15.15–16.36
+            rad (before: 4 of 6 stuck for their last 55 s, 2 dropped); a
             return gain of 2 /s (0.2 N·m/rad with eq. (9)'s K_v) could not push the link
             off (still stuck). Progress is the tip's own motion, not its distance to the
             target: after a push the target recedes with the object, and "1 mm closer"

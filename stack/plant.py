@@ -109,7 +109,8 @@ class ContactSpec:
             default; MuJoCo's default (0.02, 1.0) (≈ 0.5 mm) gives 31 %, but there the tips
             sink so deep that a wound-up finger's distal link rests on the 20 % larger
             ellipsoid and its tip cannot get back onto the surface (stuck for 50 s in 3
-            of 5 90 s runs, 2 dropped). See urdf/hand4/README.md for the measurements.
+            of 5 90 s runs, 2 dropped, before the controller's stuck-finger return of
+            ``GaitConfig.reacquire_stall``). See urdf/hand4/README.md for the measurements.
         solimp: (d_min, d_max, width [m], midpoint, power): d_min, d_max, midpoint in
             (0, 1), width > 0, power ≥ 1.
         cone: Friction cone, ``"elliptic"`` or ``"pyramidal"``.
