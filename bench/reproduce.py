@@ -83,6 +83,14 @@ def _err(s: dict, key: str) -> str:
     return "— (dropped)" if s["dropped"] else fmt(s[key], 1e3)
 
 
+def _table(intro: str, columns: list[str], rows: list[list[str]]) -> list[str]:
+    """A paragraph and a Markdown table of ``rows`` (no lines at all without rows)."""
+    if not rows:
+        return []
+    return ([intro, "", "| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+            + ["| " + " | ".join(r) + " |" for r in rows] + [""])
+
+
 def render(meta: dict, results: list, extra: dict) -> str:
     """The Markdown report of a run of :func:`main`: ``results`` are (row name, summary)
     pairs of the main table, ``extra`` the same rows with the other solvers."""
@@ -119,31 +127,25 @@ def render(meta: dict, results: list, extra: dict) -> str:
             f"{s['tick_us']['p50']:.0f} / {s['tick_us']['p99']:.0f} ({s['tick_cpu_us']['p99']:.0f}) |")
     lines.append("")
     pushed = [(name, s) for name, s in results if s.get("push")]
-    if pushed:
-        lines += ["Push rows (`stack.experiment.push_recovery`): the largest errors from the push's start on; "
-                  "'recovery': time from the push's end until position and orientation errors stay within 5 mm / "
-                  "0.02 rad for the rest of the run; 'off track': time the object was more than 10 mm / 0.05 rad "
-                  "/ 0.05 m/s off its trajectory (no gaits then, the desired motion paused).", "",
-                  "| run | push [s] | max pos / ori err from the push [mm / mrad] | recovery [s] | "
-                  "contact-loss episodes | off track [s] |", "|---|---|---|---|---|---|"]
-        for name, s in pushed:
-            p = s["push"]
-            rec = fmt(p["recovery_s"], nd=2) if p["recovered"] else "not recovered"
-            lines.append(f"| {name} | {p['push_s'][0]:g}–{p['push_s'][1]:g} | "
-                         f"{fmt(p['max_position_error_m'], 1e3)} / {fmt(p['max_orientation_error_rad'], 1e3)} | "
-                         f"{rec} | {s['lost_episodes']} | {fmt(s.get('off_track_s'), nd=2)} |")
-        lines.append("")
-    reacq = [(name, s) for name, s in results if s.get("reacquire_ticks")]
-    if reacq:
-        lines += ["Rows in which a finger was off the surface for longer than `gait.reacquire_after` and moved back "
-                  "onto the object (`GaitConfig.reacquire_*`): the longest such stretch, and how often a stuck one "
-                  "(no closer for `reacquire_stall`) returned in joint space to the posture of its last touch; the "
-                  "time the hand was wound up (desired motion paused).", "",
-                  "| run | re-acquire ticks | longest [s] | stuck returns | wound [s] |", "|---|---|---|---|---|"]
-        for name, s in reacq:
-            lines.append(f"| {name} | {s['reacquire_ticks']} | {fmt(s.get('reacquire_s_max'), nd=2)} | "
-                         f"{s.get('reacquire_returns', '—')} | {fmt(s.get('wound_s'), nd=2)} |")
-        lines.append("")
+    lines += _table(
+        "Push rows (`stack.experiment.push_recovery`): the largest errors from the push's start on; "
+        "'recovery': time from the push's end until position and orientation errors stay within 5 mm / "
+        "0.02 rad for the rest of the run; 'off track': time the object was more than 10 mm / 0.05 rad "
+        "/ 0.05 m/s off its trajectory (no gaits then, the desired motion paused).",
+        ["run", "push [s]", "max pos / ori err from the push [mm / mrad]", "recovery [s]", "contact-loss episodes",
+         "off track [s]"],
+        [[name, f"{s['push']['push_s'][0]:g}–{s['push']['push_s'][1]:g}",
+          f"{fmt(s['push']['max_position_error_m'], 1e3)} / {fmt(s['push']['max_orientation_error_rad'], 1e3)}",
+          fmt(s["push"]["recovery_s"], nd=2) if s["push"]["recovered"] else "not recovered",
+          str(s["lost_episodes"]), fmt(s.get("off_track_s"), nd=2)] for name, s in pushed])
+    lines += _table(
+        "Rows in which a finger was off the surface for longer than `gait.reacquire_after` and moved back "
+        "onto the object (`GaitConfig.reacquire_*`): the longest such stretch, and how often a stuck one "
+        "(its tip not moving toward its target for `reacquire_stall`) returned in joint space to the posture "
+        "of its last touch; the time the hand was wound up (desired motion paused).",
+        ["run", "re-acquire ticks", "longest [s]", "stuck returns", "wound [s]"],
+        [[name, str(s["reacquire_ticks"]), fmt(s.get("reacquire_s_max"), nd=2), str(s.get("reacquire_returns", "—")),
+          fmt(s.get("wound_s"), nd=2)] for name, s in results if s.get("reacquire_ticks")])
     if extra:
         lines += [f"Robustness over solvers (the same row with {', '.join(solvers)}; the closed loop is chaotic, "
                   "so solver differences of 1e-9–1e-5 N grow into different runs): held = not dropped; "
