@@ -1,6 +1,7 @@
 """Run the paper's experiments (Sec. 6) and the robustness table; write a Markdown report.
 
     .venv/bin/python bench/reproduce.py [--duration 40] [--jobs 2] [--out bench/results/reproduction.md]
+    .venv/bin/python bench/reproduce.py --only ROW... --merge   # re-run some rows into the existing report
 
 Each row is one in-process closed-loop run (``stack.experiment.run_experiment``) with the
 default controller configuration; only the listed option changes. Figures are measured,
@@ -104,6 +105,8 @@ def render(meta: dict, results: list, extra: dict) -> str:
         "Command: `.venv/bin/python bench/reproduce.py`. Paper (Sec. 6.3): continuous rotation with gaits, "
         "< 90° without; max position error 5 mm, max orientation error 0.02 rad; Q̇ > 0 during gaits. "
         "How far this hand can turn the cylinder without gaits: `results/no_gait_limit.md`.",
+        *[f"Re-run on {r['when']} with `--merge` ({r['jobs']} runs in parallel), after a change that only they "
+          f"exercise: {', '.join(r['rows'])}." for r in meta.get("reruns", [])],
         "'Tracked' rotation: up to the first time after settling that the orientation error exceeds 0.1 rad. "
         "Errors are maxima after settling (grasp + lift time + 0.5 s) over the whole run. "
         "ΔQ: Q at the end minus Q at the start of each completed gait (includes the holders' manipulability, which "
@@ -175,6 +178,9 @@ def main() -> int:
     p.add_argument("--solvers", nargs="*", default=["piqp", "proxsuite", "exact"],
                    help="every row without its own solver also runs with these (robustness table); "
                         "the main table shows the first (the default, piqp)")
+    p.add_argument("--merge", action="store_true",
+                   help="with --only: run those rows and replace them in OUT's JSON (the others are kept; the "
+                        "report says which rows were re-run when)")
     p.add_argument("--render-only", action="store_true",
                    help="rewrite OUT from the JSON next to it (OUT with .json) without running anything")
     a = p.parse_args()
@@ -196,6 +202,8 @@ def main() -> int:
     else:
         if len(a.solvers) < 1:
             p.error("--solvers needs at least one name")
+        if a.merge and not (a.only and out_json.is_file()):
+            p.error(f"--merge needs --only and an existing {out_json}")
         rows = [r for r in ROWS if not a.only or any(o in r[0] for o in a.only)]
         jobs = [(*r, a.duration) for r in rows]
         extra_jobs = [(f"{r[0]} [{solver}]", {**r[1], "solver": solver}, r[2], r[3], a.duration)
@@ -206,6 +214,21 @@ def main() -> int:
         extra = dict(all_results[len(jobs):])
         meta = {"duration": a.duration, "jobs": a.jobs, "solvers": a.solvers, "rows": [n for n, _ in results],
                 **machine_meta()}
+        if a.merge:
+            old = json.loads(out_json.read_text())
+            old_meta = old.pop("_meta")
+            if (old_meta["duration"], old_meta["solvers"]) != (a.duration, a.solvers):
+                p.error(f"--merge: {out_json} was run with --duration {old_meta['duration']} --solvers "
+                        f"{' '.join(old_meta['solvers'])}; run with the same")
+            unknown = [n for n in meta["rows"] if n not in old_meta["rows"]]
+            if unknown:
+                p.error(f"--merge: rows {unknown} are not in {out_json}")
+            old_meta["reruns"] = [*old_meta.get("reruns", []),
+                                  {"when": meta["when"], "jobs": a.jobs, "rows": meta["rows"]}]
+            data, meta = {**old, **dict(all_results)}, old_meta
+            results = [(n, data[n]) for n in meta["rows"]]
+            extra = {k: v for k, v in data.items() if k not in meta["rows"]}
+            all_results = list(data.items())
         out_json.write_text(json.dumps({"_meta": meta, **dict(all_results)}, indent=1, default=float) + "\n")
     text = render(meta, results, extra)
     a.out.write_text(text)

@@ -269,8 +269,8 @@ FAULT_BITS = {
     "reacquire_return": 4096,  # a stuck re-acquiring finger returns to its last touching posture
 }
 
-#: A stuck finger's joint-space return ends when every joint is this close to the
-#: posture it last touched the surface in [rad] (GaitConfig.reacquire_return_*).
+#: A stuck finger's joint-space return ends when every joint is this close to its target
+#: (the posture of its last touch, pressed in) [rad] (GaitConfig.reacquire_return_*).
 RETURN_TOLERANCE = 0.02
 
 
@@ -523,16 +523,22 @@ class DualStageController:
     def _return(self, obs: Observation, kin: HandKinematics, c: _Contacts, b: int, qdot_b: np.ndarray,
                 tau: np.ndarray, diag: Diagnostics) -> np.ndarray | None:
         """The joint-space return of a stuck re-acquiring finger ``b`` (GaitConfig
-        ``reacquire_stall``, ``reacquire_return_*``): q̇_des = gain·(q_touch − q) clipped
-        into (8b), eq. (9)'s velocity term without its force term; adds the torque to
-        ``tau`` and returns q̇_des (3,) [rad/s]. ``None`` once the posture is reached
+        ``reacquire_stall``, ``reacquire_return_*``): q̇_des = gain·(q_touch + Δq_in − q)
+        clipped into (8b), with Δq_in = J⁺(−reacquire_depth·n) (the touching posture,
+        pressed ``reacquire_depth`` further in along the last normal n), eq. (9)'s velocity
+        term without its force term; adds the torque to ``tau`` and returns q̇_des (3,)
+        [rad/s]. ``None`` once that posture is reached
         (every joint within :data:`RETURN_TOLERANCE`) or the return has lasted
         ``reacquire_return_time``: the Cartesian re-acquire goes on, its stall timer
         restarted."""
         g = self.config.gait
         t = obs.t
         sl = slice(3 * b, 3 * b + 3)
-        dq = self._touch_q[b] - obs.q[sl]
+        # the posture of the last touch, reacquire_depth further in along the contact's
+        # normal (first order, with the present Jacobian: the tip pressed onto the surface)
+        J = kin.tip_jacobians[b]
+        inward = J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(3), -g.reacquire_depth * c.normals[b])
+        dq = self._touch_q[b] + inward - obs.q[sl]
         if (t - self._return_since[b] < g.reacquire_return_time - 1e-9
                 and np.abs(dq).max() > RETURN_TOLERANCE):
             qdot_des = np.clip(g.reacquire_return_gain * dq, g.qdot_min, g.qdot_max)

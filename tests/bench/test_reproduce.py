@@ -33,3 +33,22 @@ def test_the_reacquire_table_lists_rows_with_a_reacquire_only():
     assert rows == ["| stuck | 2411 | 4.79 | 4 | 10.10 |"]
     assert not any(line.startswith("| quiet | 0") for line in text.splitlines())
     assert "re-acquire ticks" not in reproduce.render(META, [("quiet", quiet)], {})
+
+
+def test_rerun_rows_are_named_in_the_report():
+    meta = {**META, "reruns": [{"when": "2026-12-18 05:47 UTC", "jobs": 2, "rows": ["stuck"]}]}
+    text = reproduce.render(meta, [("stuck", _summary())], {})
+    assert ("Re-run on 2026-12-18 05:47 UTC with `--merge` (2 runs in parallel), after a change that only they "
+            "exercise: stuck.") in text
+    assert "Re-run on" not in reproduce.render(META, [("stuck", _summary())], {})
+
+
+def test_merge_needs_rows_and_an_existing_report(tmp_path, monkeypatch, capsys):
+    import pytest
+
+    for argv in (["--merge", "--out", str(tmp_path / "r.md")],
+                 ["--merge", "--only", "cylinder, 90 s", "--out", str(tmp_path / "r.md")]):
+        monkeypatch.setattr("sys.argv", ["reproduce.py", *argv])
+        with pytest.raises(SystemExit):
+            reproduce.main()
+        assert "--merge needs --only and an existing" in capsys.readouterr().err

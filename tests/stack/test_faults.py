@@ -628,9 +628,10 @@ def _reacquire_at(ctrl, kin, c, t: float, object_pos=None, q=None, qdot=None, ti
 
 
 def test_stuck_reacquire_returns_to_the_posture_of_the_last_touch():
-    """A re-acquiring fingertip that comes no closer to its target for reacquire_stall
-    returns in joint space toward the posture it last touched in: q̇_des = gain·(q_touch − q)
-    clipped into (8b), eq. (9)'s velocity term only (no press along the old normal); after
+    """A re-acquiring fingertip that does not move toward its target for reacquire_stall
+    returns in joint space toward the posture it last touched in, pressed reacquire_depth
+    further in along the last normal: q̇_des = gain·(q_touch + J⁺(−depth·n) − q) clipped
+    into (8b), eq. (9)'s velocity term only (no press along the old normal); after
     reacquire_return_time without reaching it, the Cartesian re-acquire again, and the
     next return only after another stall."""
     ctrl, kin, c, q_touch = _stuck_finger()
@@ -651,12 +652,16 @@ def test_stuck_reacquire_returns_to_the_posture_of_the_last_touch():
     assert ret[ret.argmax():ret.argmax() + ret.sum()].all()  # one stretch
     assert ctrl.counters["reacquire_returns"] == 1
     assert ctrl.counters["reacquire_ticks"] == len(log)
-    dq = q_touch - kin.q[:3]
+    J = kin.tip_jacobians[0]
+    inward = np.linalg.solve(J, -g.reacquire_depth * c.normals[0])
+    np.testing.assert_allclose(J @ inward, -g.reacquire_depth * c.normals[0], atol=1e-9)
+    dq = q_touch + inward - kin.q[:3]
     kv = np.array(g.kv)
     for ti, qd, tau, d in log:
         if d.faults & FAULT_BITS["reacquire_return"]:
+            # (the damping 1e-6 of J⁺ shifts Δq_in by ~1e-6 relative: far inside atol)
             np.testing.assert_allclose(qd, np.clip(g.reacquire_return_gain * dq, g.qdot_min, g.qdot_max),
-                                       rtol=0, atol=1e-15)
+                                       rtol=0, atol=1e-6)
             np.testing.assert_allclose(tau, kv * (qd - 0.05), rtol=0, atol=1e-15)
         else:  # the Cartesian re-acquire: toward the target in front (−n), not the posture
             v = kin.tip_jacobians[0] @ qd
@@ -701,8 +706,9 @@ def test_reacquire_moving_away_from_its_target_returns():
 
 
 def test_reacquire_return_ends_at_the_posture_and_a_new_episode_starts_fresh():
-    """The return stops once every joint is within RETURN_TOLERANCE of the touching
-    posture (the Cartesian re-acquire goes on from there); a finger that touched and left
+    """The return stops once every joint is within RETURN_TOLERANCE of its target (the
+    touching posture pressed in; the Cartesian re-acquire goes on from there); a finger
+    that touched and left
     again starts a new episode: its stall timer from zero, no return pending."""
     from stack.controller import RETURN_TOLERANCE
 
@@ -716,7 +722,8 @@ def test_reacquire_return_ends_at_the_posture_and_a_new_episode_starts_fresh():
     q = kin.q.copy()
     _, _, d = _reacquire_at(ctrl, kin, c, t, q=q)
     assert d.faults & FAULT_BITS["reacquire_return"]
-    q[:3] = q_touch + 0.5 * RETURN_TOLERANCE
+    J = kin.tip_jacobians[0]
+    q[:3] = q_touch + np.linalg.solve(J, -g.reacquire_depth * c.normals[0]) + 0.5 * RETURN_TOLERANCE
     _, _, d = _reacquire_at(ctrl, kin, c, t + dt, q=q)
     assert not d.faults & FAULT_BITS["reacquire_return"]
     # touched and off again (a new _off_since): no return pending, a fresh stall timer
