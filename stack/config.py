@@ -232,26 +232,26 @@ class GaitConfig:
             eq. (9): the tip drifted from 5 to 31 mm off its target in 4 s.
         reacquire_stall, reacquire_progress: A re-acquiring fingertip that has not moved
             ``reacquire_progress`` [m] toward its target (its own displacement along the
-            direction to the target) for ``reacquire_stall`` [s] is stuck (ours): it
-            returns in joint space to the posture it last touched the surface in, pressed
-            ``reacquire_depth`` further in (see ``reacquire_return_gain``). Measured (the 20 % larger ellipsoid,
-            mass 0.49 kg, MuJoCo's default contact ``solref`` 0.02 s, exact, 60 s): finger
-            2's distal link lay on the object when its gait started at 36.7 s; the tip left
-            the surface, and the Cartesian re-acquire straightened the finger (j3 42° → 0°,
-            a singular posture, q̇_des up to 1 rad/s) and pressed the link onto the object
-            for the remaining 23 s (the gait never ended; the hand stayed wound for 25.7 s,
-            6.48 rad in 60 s). With the return: touching again after 0.8 s (piqp, proxsuite;
-            1 return) and 3.0 s (exact; 3 returns), 9.84–10.54 rad, wound 5.3–8.8 s, held
-            with all three (``bench/reproduce.py``, last row); in 90 s runs (mass 0.5 /
-            0.49 kg × the three solvers) 6 of 6 held, 15.01–16.33 rad (before: 4 of 6 stuck
-            for their last 55 s, 2 dropped). Returning to the touching posture itself
-            (not pressed in) took 4.8–5.1 s (4 returns, j2 blocked 2° short by the link),
-            9.46–9.68 rad; a return gain of 2 /s (0.2 N·m/rad with eq. (9)'s K_v) could
-            not push the link off (still stuck). Progress is the tip's own motion, not its distance to the
-            target: after a push the target recedes with the object, and "1 mm closer"
-            fired a return in 26 of the 54 cells of the push map, stretching their
-            re-acquires from 0.5 to 1 s (outcomes unchanged); at ``reacquire_speed`` a
-            tip that follows moves 1 mm in 50 ms.
+            direction to the target) for ``reacquire_stall`` [s] is stuck (ours): it returns
+            in joint space to the posture it last touched the surface in, pressed
+            ``reacquire_depth`` further in (see ``reacquire_return_gain``). Measured (the
+            20 % larger ellipsoid, mass 0.49 kg, MuJoCo's default contact ``solref`` 0.02 s,
+            exact, 60 s): finger 2's distal link lay on the object when its gait started at
+            36.7 s; the tip left the surface, and the Cartesian re-acquire straightened the
+            finger (j3 42° → 0°, a singular posture, q̇_des up to 1 rad/s) and pressed the
+            link onto the object for the remaining 23 s (the gait never ended; the hand
+            stayed wound for 25.7 s, 6.48 rad in 60 s). With the return: touching again
+            after 0.8 s (piqp, proxsuite; 1 return) and 3.0 s (exact; 3 returns),
+            9.84–10.54 rad, wound 5.3–8.8 s, held with all three (``bench/reproduce.py``, last row); in
+            90 s runs (mass 0.5 / 0.49 kg × the three solvers) 6 of 6 held, 15.01–16.33 rad
+            (before: 4 of 6 stuck for their last 55 s, 2 dropped). Returning to the touching
+            posture itself (not pressed in) took 4.8–5.1 s (4 returns, j2 blocked 2° short
+            by the link), 9.46–9.68 rad; a return gain of 2 /s (0.2 N·m/rad with eq. (9)'s
+            K_v) could not push the link off (still stuck). Progress is the tip's own
+            motion, not its distance to the target: after a push the target recedes with the
+            object, and "1 mm closer" fired a return in 26 of the 54 cells of the push map,
+            stretching their re-acquires from 0.5 to 1 s (outcomes unchanged); at
+            ``reacquire_speed`` a tip that follows moves 1 mm in 50 ms.
         reacquire_return_gain, reacquire_return_time: The stuck finger's joint-space
             return: q̇_des = gain · (q_touch + Δq_in − q) [1/s], clipped into (8b), with
             Δq_in = J⁺(−reacquire_depth·n) (first order, the present Jacobian and the last

@@ -79,7 +79,7 @@ non-finite torque.
   [reacquire_ticks]. A re-acquiring fingertip that does not move toward its target for
   ``gait.reacquire_stall`` is stuck (its distal link lying on the object, which the
   fingertip's tactile sensor does not see): it returns in joint space to the posture it
-  last touched in, then re-acquires again [reacquire_returns]. Ours, not in the paper
+  last touched in, pressed in, then re-acquires again [reacquire_returns]. Ours, not in the paper
   (see :class:`stack.config.GaitConfig`).
 """
 
@@ -301,6 +301,12 @@ def _wrench_forces(fqp: forces.ForceQP, normals: np.ndarray, active: np.ndarray,
     return (f0 + delta) * np.repeat(active, 3)
 
 
+def _dls(J: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Damped least-squares joint step (3,) of a fingertip step ``v`` (3,) with the
+    fingertip Jacobian ``J`` (3, 3): ``Jᵀ (J Jᵀ + 1e-6 I)⁻¹ v`` (the re-acquire's)."""
+    return J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(3), v)
+
+
 def _finite_observation(obs: Observation) -> bool:
     """Whether every field the controller uses is finite (one ``isfinite``, ≈ 2 µs)."""
     tac = obs.tactile
@@ -465,7 +471,7 @@ class DualStageController:
         has not moved ``reacquire_progress`` toward its target for ``reacquire_stall``
         is stuck (e.g. its distal link lies on the object): for up to
         ``reacquire_return_time`` it returns in joint space to the posture of its last
-        touch (eq. (9)'s velocity term only), then the above starts again. Adds the
+        touch, pressed in (:meth:`_return`), then the above starts again. Adds the
         finger's torque to ``tau`` and returns q̇_des (3,) [rad/s]."""
         g = self.config.gait
         t = obs.t
@@ -516,7 +522,7 @@ class DualStageController:
         c.normals[b] = self.last_normals[b]
         J = kin.tip_jacobians[b]
         v = (g.reacquire_speed / dist) * e
-        qdot_des = np.clip(J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(3), v), g.qdot_min, g.qdot_max)
+        qdot_des = np.clip(_dls(J, v), g.qdot_min, g.qdot_max)
         tau[sl] += self._press(b, c, qdot_b, qdot_des)
         return qdot_des
 
@@ -527,18 +533,15 @@ class DualStageController:
         clipped into (8b), with Δq_in = J⁺(−reacquire_depth·n) (the touching posture,
         pressed ``reacquire_depth`` further in along the last normal n), eq. (9)'s velocity
         term without its force term; adds the torque to ``tau`` and returns q̇_des (3,)
-        [rad/s]. ``None`` once that posture is reached
-        (every joint within :data:`RETURN_TOLERANCE`) or the return has lasted
-        ``reacquire_return_time``: the Cartesian re-acquire goes on, its stall timer
-        restarted."""
+        [rad/s]. ``None`` once that posture is reached (every joint within
+        :data:`RETURN_TOLERANCE`) or the return has lasted ``reacquire_return_time``: the
+        Cartesian re-acquire goes on, its stall timer restarted."""
         g = self.config.gait
         t = obs.t
         sl = slice(3 * b, 3 * b + 3)
         # the posture of the last touch, reacquire_depth further in along the contact's
         # normal (first order, with the present Jacobian: the tip pressed onto the surface)
-        J = kin.tip_jacobians[b]
-        inward = J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(3), -g.reacquire_depth * c.normals[b])
-        dq = self._touch_q[b] + inward - obs.q[sl]
+        dq = self._touch_q[b] + _dls(kin.tip_jacobians[b], -g.reacquire_depth * c.normals[b]) - obs.q[sl]
         if (t - self._return_since[b] < g.reacquire_return_time - 1e-9
                 and np.abs(dq).max() > RETURN_TOLERANCE):
             qdot_des = np.clip(g.reacquire_return_gain * dq, g.qdot_min, g.qdot_max)
