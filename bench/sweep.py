@@ -378,12 +378,13 @@ def run_services(cell: Cell, workdir: Path, *, rig: str, cell_timeout: float | N
                     last_tick, last_change = tick, time.monotonic()
                 if 0 < tick < cell.ticks and msg.info.get("epoch") == 0:
                     samples.append((tick, msg.header.sim_time, msg.header.wall_time))
-                if confirmed is None and tick > 0:
-                    try:
-                        info = codec.decode(node.query(keys.controller_config, timeout=1.0), rig, Kind.INFO).info
-                        confirmed = info.get("solver") == cell.solver and info.get("epoch") == 0
-                    except (TransportError, CodecError):
-                        pass
+            if confirmed is None:  # the controller's own word, whether or not plant/info answered
+                try:
+                    info = codec.decode(node.query(keys.controller_config, timeout=1.0), rig, Kind.INFO).info
+                except (TransportError, CodecError):
+                    info = {}
+                if info.get("epoch", -1) >= 0 and info.get("last_tick", -1) > 0:  # its first run is ticking
+                    confirmed = info.get("solver") == cell.solver and info.get("epoch") == 0
             time.sleep(POLL_S)
         codes = sup.wait("plant", timeout_after_first=10.0)
         if codes.get("plant") != 0:
