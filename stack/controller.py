@@ -95,6 +95,7 @@ import numpy as np
 
 from . import forces, planner, quality
 from .config import ControllerConfig
+from .jit import kernel
 from .messages import Observation, TorqueCommand
 from .model import HandKinematics, HandModel
 from .solvers import make_lp_solver, make_qp_solver
@@ -307,12 +308,65 @@ def _dls(J: np.ndarray, v: np.ndarray) -> np.ndarray:
     return J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(3), v)
 
 
-def _finite_observation(obs: Observation) -> bool:
-    """Whether every field the controller uses is finite (one ``isfinite``, ≈ 2 µs)."""
+def _observation_vector(obs: Observation) -> np.ndarray | None:
+    """The fields the controller uses as one fresh float64 vector (53,), or ``None`` if
+    any is not finite (one ``isfinite``, ≈ 2 µs): ``q`` (12) [rad], ``q̇`` (12) [rad/s],
+    the tactile normal forces (4) [N] and locations (12) [1], the object's position (3)
+    [m], quaternion (4), linear (3) [m/s] and angular velocity (3) [rad/s]. Slices of it
+    (:data:`_OBS_SLICES`) are the contiguous, writable float64 inputs of the compiled
+    kernels, whatever arrays the observation holds."""
     tac = obs.tactile
-    return math.isfinite(obs.t) and bool(np.isfinite(np.concatenate((
+    v = np.concatenate((
         obs.q, obs.qdot, tac.normal_force, np.ravel(tac.location), obs.object_pos, obs.object_quat,
-        obs.object_linvel, obs.object_angvel))).all())
+        obs.object_linvel, obs.object_angvel), dtype=np.float64)
+    return v if math.isfinite(obs.t) and np.isfinite(v).all() else None
+
+
+#: Slices of :func:`_observation_vector`'s fields.
+_OBS_SLICES = {"force": slice(24, 28), "location": slice(28, 40), "object_pos": slice(40, 43)}
+
+
+@kernel("Tuple((f8[:, ::1], f8[:, ::1], f8[:, :, ::1], b1[::1]))"
+        "(f8[:, :, ::1], f8[:, ::1], b1[::1], f8[::1], f8, f8[:, ::1], f8[:, ::1], f8[::1], f8,"
+        " f8[:, :, ::1], f8[:, :, ::1])")
+def _contact_kernel(tip_rot, location, flags, force, threshold, last, tip_pos, obj_pos, r,
+                    Jv, Jw):  # pragma: no cover (compiled)
+    """The contact estimate (compiled, see :mod:`stack.jit`): ``(points, normals,
+    jacobians, in_contact)``, updating ``last`` (4, 3), the last known normals, in place.
+
+    Per finger k: in contact when flagged and pressing more than ``threshold`` [N]; then
+    the outward normal is minus the tactile location in the world, ``−u/‖u‖`` with ``u =
+    R_tip · location``. A finger that never touched (``last`` NaN) assumes the surface
+    faces its tip from the object's axis (horizontally). The contact point is ``tip − r
+    n`` [m] and its Jacobian ``J_v − skew(point − tip) J_ω`` [m/rad]."""
+    nf = tip_pos.shape[0]
+    in_contact = np.empty(nf, np.bool_)
+    points = np.empty((nf, 3))
+    normals = np.empty((nf, 3))
+    jac = np.empty((nf, 3, 3))
+    for k in range(nf):
+        on = flags[k] and force[k] > threshold
+        in_contact[k] = on
+        if on:
+            u0 = tip_rot[k, 0, 0] * location[k, 0] + tip_rot[k, 0, 1] * location[k, 1] + tip_rot[k, 0, 2] * location[k, 2]
+            u1 = tip_rot[k, 1, 0] * location[k, 0] + tip_rot[k, 1, 1] * location[k, 1] + tip_rot[k, 1, 2] * location[k, 2]
+            u2 = tip_rot[k, 2, 0] * location[k, 0] + tip_rot[k, 2, 1] * location[k, 1] + tip_rot[k, 2, 2] * location[k, 2]
+            nu = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+            last[k, 0], last[k, 1], last[k, 2] = -(u0 / nu), -(u1 / nu), -(u2 / nu)
+        elif math.isnan(last[k, 0]):
+            d0, d1 = tip_pos[k, 0] - obj_pos[0], tip_pos[k, 1] - obj_pos[1]
+            nd = max(math.sqrt(d0 * d0 + d1 * d1), 1e-9)
+            last[k, 0], last[k, 1], last[k, 2] = d0 / nd, d1 / nd, 0.0
+        for i in range(3):
+            normals[k, i] = last[k, i]
+            points[k, i] = tip_pos[k, i] - r * last[k, i]
+        r0, r1, r2 = points[k, 0] - tip_pos[k, 0], points[k, 1] - tip_pos[k, 1], points[k, 2] - tip_pos[k, 2]
+        for j in range(3):
+            w0, w1, w2 = Jw[k, 0, j], Jw[k, 1, j], Jw[k, 2, j]
+            jac[k, 0, j] = Jv[k, 0, j] - (r1 * w2 - r2 * w1)  # skew(r) J_ω = r × J_ω
+            jac[k, 1, j] = Jv[k, 1, j] - (r2 * w0 - r0 * w2)
+            jac[k, 2, j] = Jv[k, 2, j] - (r0 * w1 - r1 * w0)
+    return points, normals, jac, in_contact
 
 
 class DualStageController:
@@ -361,6 +415,7 @@ class DualStageController:
         self.gait_since = 0.0
         self.qdot_des_prev = np.zeros(3)
         self.f_prev = np.zeros(12)
+        self._obs_v: np.ndarray | None = None  # this tick's _observation_vector
         self.last_normals = np.full((4, 3), np.nan)
         self.impedance.reset()
         self.lp_solver.reset()
@@ -434,28 +489,16 @@ class DualStageController:
 
     # -------------------------------------------------------------- sensing
     def _contacts(self, obs: Observation, kin: HandKinematics) -> _Contacts:
-        r = self.config.tip_radius
-        tac = obs.tactile
-        force = np.asarray(tac.normal_force, dtype=float)
-        in_contact = np.asarray(tac.in_contact, bool) & (force > self.config.force.contact_threshold)
-        last = self.last_normals
-        # touching fingers: the outward normal is minus the tactile location in the world,
-        # u / ‖u‖ with u = R_tip · location (batched: bit for bit the per-finger products)
-        u = np.matmul(kin.tip_rotations, np.asarray(tac.location, dtype=float)[:, :, None])
-        uu = np.matmul(u.transpose(0, 2, 1), u)[:, :, 0]  # (4, 1): u·u
-        np.copyto(last, -(u[:, :, 0] / np.sqrt(np.where(in_contact[:, None], uu, 1.0))),
-                  where=in_contact[:, None])
-        if not in_contact.all():
-            for k in range(4):
-                if not in_contact[k] and math.isnan(last[k, 0]):
-                    # never touched: assume the surface faces the tip from the object's axis
-                    d = kin.tip_positions[k] - obs.object_pos
-                    d[2] = 0.0
-                    last[k] = d / max(np.linalg.norm(d), 1e-9)
-        normals = last.copy()
-        points = kin.tip_positions - r * normals
-        jac = kin.point_jacobians(points)
-        return _Contacts(points, normals, jac, in_contact, force)
+        """The contact estimate of this tick (:func:`_contact_kernel`) from the tactile
+        readings, the fingertip kinematics and the last known normals."""
+        v = self._obs_v
+        points, normals, jac, in_contact = _contact_kernel(
+            kin.tip_rotations, v[_OBS_SLICES["location"]].reshape(4, 3),
+            np.array(obs.tactile.in_contact, dtype=bool), v[_OBS_SLICES["force"]],
+            self.config.force.contact_threshold, self.last_normals, kin.tip_positions,
+            v[_OBS_SLICES["object_pos"]], self.config.tip_radius, kin.tip_jacobians,
+            kin.tip_angular_jacobians)
+        return _Contacts(points, normals, jac, in_contact, v[_OBS_SLICES["force"]])
 
     # ---------------------------------------------------------------- helpers
     def _reacquire(self, obs: Observation, kin: HandKinematics, c: _Contacts, R: np.ndarray, b: int,
@@ -582,7 +625,8 @@ class DualStageController:
         doc, "Faults")."""
         t_start = time.perf_counter()
         c_start = time.thread_time()
-        if not _finite_observation(obs):
+        self._obs_v = _observation_vector(obs)
+        if self._obs_v is None:
             self.counters["nonfinite_obs"] += 1
             return self._safe_output(obs, t_start, FAULT_BITS["nonfinite_obs"])
         diag = Diagnostics()
@@ -877,7 +921,7 @@ class DualStageController:
         cfg = self.config
         f = cfg.force
         try:
-            fqp = forces.build_force_qp(c.points, c.normals, obs.object_pos, active, W_des, self.f_prev,
+            fqp = forces.build_force_qp(c.points, c.normals, self._obs_v[_OBS_SLICES["object_pos"]], active, W_des, self.f_prev,
                                         f.mu, (f.alpha1, f.alpha2, f.alpha3), f.f_min, check=self._check)
         except ValueError as exc:  # non-finite data: QP not solvable
             fqp = None

@@ -36,6 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .jit import kernel
 from .solvers.problems import BoxQP
 
 #: Number of fingertip contacts of the hand.
@@ -657,66 +658,117 @@ def build_force_qp(
     return _force_qp(p, n, p_o, active, W_des, f_prev, mu, s, f_min)
 
 
-_QP_CACHE: dict[tuple[bool, ...], tuple[np.ndarray, np.ndarray]] = {}
+_QP_CACHE: dict[tuple[bool, ...], np.ndarray] = {}
 
 
-def _qp_template(mask: tuple[bool, ...]) -> tuple[np.ndarray, np.ndarray]:
-    """``(idx, ub)`` for the activity pattern ``mask`` of the 4 contacts (cached,
-    read-only): the flat indices into the (12, 16) pyramid matrix of the diagonal
-    blocks of the active contacts (order of :func:`_block_index`), and the upper bounds
-    (16,) of λ (0 for inactive contacts, else +inf)."""
-    hit = _QP_CACHE.get(mask)
-    if hit is None:
-        idx = _block_index(N_CONTACTS).reshape(N_CONTACTS, -1)[list(mask)].ravel()
+def _qp_template(mask: tuple[bool, ...]) -> np.ndarray:
+    """The upper bounds (16,) of λ for the activity pattern ``mask`` of the 4 contacts (0
+    for inactive contacts, else +inf; cached, read-only)."""
+    ub = _QP_CACHE.get(mask)
+    if ub is None:
         ub = np.repeat(np.where(mask, np.inf, 0.0), N_EDGES)
-        for arr in (idx, ub):
-            arr.setflags(write=False)
-        hit = _QP_CACHE[mask] = (idx, ub)
-    return hit
+        ub.setflags(write=False)
+        _QP_CACHE[mask] = ub
+    return ub
+
+
+@kernel("Tuple((f8[:, ::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[::1], b1))"
+        "(f8[:, ::1], f8[:, ::1], f8[::1], b1[::1], f8[::1], f8[::1], f8, f8, f8, f8, f8)")
+def _force_qp_kernel(p, n, p_o, active, W_des, f_prev, mu, s1, s2, s3, f_min):  # pragma: no cover (compiled)
+    """The arrays of eq. (12) (compiled, see :mod:`stack.jit`): ``(B, f0, G, A, b, H, g,
+    ok)``; ``ok`` False if a normal is (near-)zero (then the arrays are meaningless).
+
+    Per contact k: the unit normal, its pyramid edges (:func:`_edges`) in B's diagonal
+    block and ``f0_k = −f_min n_k`` (active contacts only); the grasp map ``[I; skew(p_k −
+    p_o)]`` (eq. 12c); then ``A = [s1 B; s2 B; s3 G B]``, ``b = [−s1 f0; s2 (f_prev − f0);
+    s3 (W_des − G f0)]``, ``H = 2AᵀA``, ``g = −2Aᵀb`` (sums in index order)."""
+    nc = p.shape[0]
+    nv = N_EDGES * nc
+    m12 = 3 * nc
+    B = np.zeros((m12, nv))
+    f0 = np.zeros(m12)
+    G = np.zeros((6, m12))
+    A = np.zeros((2 * m12 + 6, nv))
+    b = np.zeros(2 * m12 + 6)
+    H = np.zeros((nv, nv))
+    g = np.zeros(nv)
+    scale = math.sqrt(1.0 + mu * mu)
+    for k in range(nc):
+        x, y, z = n[k, 0], n[k, 1], n[k, 2]
+        norm = math.sqrt(x * x + y * y + z * z)
+        if not norm >= _MIN_NORMAL_NORM:
+            return B, f0, G, A, b, H, g, False
+        if not active[k]:
+            continue
+        x, y, z = x / norm, y / norm, z / norm
+        # tangents t1 = normalize(seed × n), t2 = n × t1 (_frame), edges (_edges)
+        if abs(z) > _AXIS_SWITCH:
+            ta, tb, tc = 0.0, -z, y  # (1, 0, 0) × n
+        else:
+            ta, tb, tc = -y, x, 0.0  # (0, 0, 1) × n
+        tm = math.sqrt(ta * ta + tb * tb + tc * tc)
+        ta, tb, tc = ta / tm, tb / tm, tc / tm
+        ua, ub, uc = y * tc - z * tb, z * ta - x * tc, x * tb - y * ta
+        r0, c0 = 3 * k, N_EDGES * k
+        for j in range(N_EDGES):
+            sgn = 1.0 if j % 2 == 0 else -1.0
+            if j < 2:
+                da, db, dc = sgn * mu * ta, sgn * mu * tb, sgn * mu * tc
+            else:
+                da, db, dc = sgn * mu * ua, sgn * mu * ub, sgn * mu * uc
+            B[r0, c0 + j] = (da - x) / scale
+            B[r0 + 1, c0 + j] = (db - y) / scale
+            B[r0 + 2, c0 + j] = (dc - z) / scale
+        f0[r0], f0[r0 + 1], f0[r0 + 2] = -f_min * x, -f_min * y, -f_min * z
+        rx, ry, rz = p[k, 0] - p_o[0], p[k, 1] - p_o[1], p[k, 2] - p_o[2]
+        for i in range(3):
+            G[i, r0 + i] = 1.0
+        G[3, r0 + 1], G[3, r0 + 2] = -rz, ry
+        G[4, r0], G[4, r0 + 2] = rz, -rx
+        G[5, r0], G[5, r0 + 1] = -ry, rx
+    for i in range(m12):
+        for j in range(nv):
+            A[i, j] = s1 * B[i, j]
+            A[m12 + i, j] = s2 * B[i, j]
+        b[i] = -s1 * f0[i]
+        b[m12 + i] = s2 * (f_prev[i] - f0[i])
+    for i in range(6):
+        gf = 0.0
+        for k in range(m12):
+            gf += G[i, k] * f0[k]
+        b[2 * m12 + i] = s3 * (W_des[i] - gf)
+        for j in range(nv):
+            acc = 0.0
+            for k in range(m12):
+                acc += G[i, k] * B[k, j]
+            A[2 * m12 + i, j] = s3 * acc
+    rows = 2 * m12 + 6
+    for i in range(nv):
+        for j in range(i, nv):
+            acc = 0.0
+            for k in range(rows):
+                acc += A[k, i] * A[k, j]
+            H[i, j] = 2.0 * acc
+            H[j, i] = 2.0 * acc
+        acc = 0.0
+        for k in range(rows):
+            acc += A[k, i] * b[k]
+        g[i] = -2.0 * acc
+    return B, f0, G, A, b, H, g, True
 
 
 def _force_qp(p: np.ndarray, n: np.ndarray, p_o: np.ndarray, active: np.ndarray,
               W_des: np.ndarray, f_prev: np.ndarray, mu: float,
               s: tuple[float, float, float], f_min: float) -> ForceQP:
-    """:func:`build_force_qp` on well-formed data (``s`` = the square roots of α).
-
-    The 3-vector geometry (normalisation, tangents, pyramid edges, skew matrices, the
-    offset f0) runs on Python floats, with the same floating-point operations in the
-    same order as the former whole-array numpy code (multiplications by the 0/1 of the
-    seeds and of the activity mask included, for the signed zeros); the matrix products
-    and ``b`` stay numpy. Cached per activity pattern: the block indices of B, the
-    identity part of G and the bounds."""
-    s1, s2, s3 = s
-    nn = _unit_rows("n", n.tolist())
-    mask = tuple(active.tolist())
-    b_idx, ub = _qp_template(mask)
-    G0, g_idx = _grasp_template(mask)
-    scale = math.sqrt(1.0 + mu * mu)
-    m = -f_min
-    edges: list[float] = []
-    f0l: list[float] = []
-    for (x, y, z), on in zip(nn, mask):
-        if on:
-            edges += _edges(x, y, z, mu, scale)
-            f0l += (m * x, m * y, m * z)  # f0_k = −f_min n_k
-        else:
-            f0l += (m * x * 0.0, m * y * 0.0, m * z * 0.0)
-    B = np.zeros((3 * N_CONTACTS, N_EDGES * N_CONTACTS))
-    B.put(b_idx, edges)  # eq. (12d), inactive blocks zero
-    G = G0.copy()
-    G.put(g_idx, _skew_entries(p.tolist(), p_o.tolist(), mask))  # eq. (12c)
-    f0 = np.array(f0l)
-    GB = G @ B
-
-    m12 = 3 * N_CONTACTS
-    A = np.empty((2 * m12 + 6, N_EDGES * N_CONTACTS))
-    np.multiply(s1, B, out=A[:m12])
-    np.multiply(s2, B, out=A[m12 : 2 * m12])
-    np.multiply(s3, GB, out=A[2 * m12 :])
-    b = np.concatenate((-s1 * f0, s2 * (f_prev - f0), s3 * (W_des - G @ f0)))
-    # A, b, lb, ub are built here from validated (or trusted) arguments: finite, shapes
+    """:func:`build_force_qp` on well-formed data (``s`` = the square roots of α): the
+    compiled :func:`_force_qp_kernel` and the cached bounds of the activity pattern."""
+    B, f0, G, A, b, H, g, ok = _force_qp_kernel(p, n, p_o, active, W_des, f_prev, mu, *s, f_min)
+    if not ok:
+        raise ValueError("n has (near-)zero rows; normals must be unit vectors")
+    ub = _qp_template(tuple(active.tolist()))
+    # A, b, H, g, lb, ub are built here from validated (or trusted) arguments: finite, shapes
     # right, ub ∈ {0, +inf}; the solver backends still refuse non-finite data ("invalid")
-    qp = BoxQP.trusted(A=A, b=b, lb=np.zeros(N_EDGES * N_CONTACTS), ub=ub.copy())
+    qp = BoxQP.derived(A=A, b=b, lb=np.zeros(N_EDGES * N_CONTACTS), ub=ub.copy(), H=H, g=g)
     return ForceQP(qp=qp, B=B, f0=f0, G=G, W_des=W_des)
 
 

@@ -158,6 +158,18 @@ class BoxQP:
         object.__setattr__(qp, "g", -2.0 * At @ b)
         return qp
 
+    @classmethod
+    def derived(cls, A: np.ndarray, b: np.ndarray, lb: np.ndarray, ub: np.ndarray,
+                H: np.ndarray, g: np.ndarray) -> BoxQP:
+        """The same problem with ``H = 2AᵀA`` and ``g = −2Aᵀb`` computed by the caller
+        (a compiled builder, :func:`stack.forces.build_force_qp`), not validated: as
+        :meth:`trusted`, and ``H`` (n, n), ``g`` (n,) must be those products (up to the
+        order of the sums)."""
+        qp = object.__new__(cls)
+        for name, value in (("A", A), ("b", b), ("lb", lb), ("ub", ub), ("H", H), ("g", g)):
+            object.__setattr__(qp, name, value)
+        return qp
+
     @property
     def n(self) -> int:
         return self.A.shape[1]

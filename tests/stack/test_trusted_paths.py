@@ -12,7 +12,9 @@ and for inputs recorded from a short closed-loop run:
 - the scalar (Python-float) kernels that replaced vectorised numpy code equal that former
   numpy formulation bit for bit (reference copies below): this pins the summation order
   of numpy's small reductions that the scalar code reproduces, so a numpy that sums
-  differently fails here instead of changing the controller's results silently;
+  differently fails here instead of changing the controller's results silently; the
+  compiled force-QP builder (:mod:`stack.jit`) equals it up to the order of its sums
+  (a few ulps, :data:`FORCE_QP_ULPS`);
 - the public functions raise the same ``ValueError`` messages on bad input, in the same
   order of checks, and the trusted calls still raise on degenerate geometry (zero
   normal, collinear contacts), which is part of the maths rather than validation.
@@ -82,9 +84,32 @@ def assert_same_quality(a: qm.GraspQuality, b: qm.GraspQuality):
 # ----------------------------------------------------------------------------------------
 # the checks: public vs trusted on one argument set
 # ----------------------------------------------------------------------------------------
+#: How far the compiled force-QP builder may be from the former numpy formulation: its
+#: sums run in index order, numpy's matrix products in BLAS order, so A (the G B rows), b,
+#: H and g differ by rounding: at most this many ulps of each array's largest entry.
+FORCE_QP_ULPS = 8
+
+
+def assert_close_force_qp(a: F.ForceQP, ref: F.ForceQP):
+    """``a`` (the compiled builder) against the former numpy formulation ``ref``: B, f0
+    and G equal (the same floating-point operations; only the sign of zeros may differ),
+    lb and ub bit for bit, A, b, H, g within :data:`FORCE_QP_ULPS` ulps of their largest
+    entry."""
+    for name in ("lb", "ub"):
+        assert_same(getattr(a.qp, name), getattr(ref.qp, name))
+    for name in ("B", "f0", "G"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(ref, name))
+    assert_same(a.W_des, ref.W_des)
+    for name in ("A", "b", "H", "g"):
+        x, y = getattr(a.qp, name), getattr(ref.qp, name)
+        assert x.shape == y.shape and x.dtype == y.dtype
+        tol = FORCE_QP_ULPS * np.finfo(float).eps * np.abs(y).max()
+        np.testing.assert_allclose(x, y, rtol=0.0, atol=tol, err_msg=name)
+
+
 def check_force_qp(args):
     assert_same_force_qp(F.build_force_qp(*args), F.build_force_qp(*args, check=False))
-    assert_same_force_qp(F.build_force_qp(*args), _former_force_qp(*args))
+    assert_close_force_qp(F.build_force_qp(*args), _former_force_qp(*args))
 
 
 def check_select(args):
