@@ -1,7 +1,8 @@
 """Manipulation controller maths (paper Sec. 5): impedance law, friction pyramids, grasp
 map, contact-force QP and joint torques.
 
-Pure numpy, no solver calls: :func:`build_force_qp` returns a :class:`ForceQP` wrapping a
+numpy and one compiled kernel (the force QP's arrays, :mod:`stack.jit`), no solver
+calls: :func:`build_force_qp` returns a :class:`ForceQP` wrapping a
 :class:`~stack.solvers.problems.BoxQP` that a persistent backend solves every tick (2 ms).
 
 Conventions (world frame, SI, ``N_CONTACTS = 4`` fingertip contacts):
@@ -632,9 +633,11 @@ def build_force_qp(
             as in the paper). Paper Sec. 6.2: (0.01, 0.01, 1000).
         f_min: Minimum normal force of active contacts ≥ 0 [N].
         check: ``False``: trusted call, the arguments are not validated (see the module
-            doc); the caller guarantees ``p``, ``n`` float arrays (4, 3), ``p_o`` (3,),
+            doc); the caller guarantees ``p``, ``n`` float64 arrays (4, 3), ``p_o`` (3,),
             ``active`` a bool array (4,), ``W_des`` (6,), ``f_prev`` (12,), all finite,
-            and ``mu``, ``alpha``, ``f_min`` in range. A (near-)zero normal still raises.
+            C-contiguous and writable (the compiled kernel's signature, :mod:`stack.jit`;
+            others raise ``TypeError``), and ``mu``, ``alpha``, ``f_min`` in range. A
+            (near-)zero normal still raises.
 
     Returns:
         The :class:`ForceQP`.
@@ -653,6 +656,10 @@ def build_force_qp(
         mu = _scalar("mu", mu, positive=True)
         f_min = _scalar("f_min", f_min)
         s = _alpha_sqrt(alpha)
+        # the compiled kernel takes C-contiguous, writable arrays only (own copies)
+        p, n, p_o, W_des, f_prev = (np.array(x, dtype=np.float64, order="C")
+                                    for x in (p, n, p_o, W_des, f_prev))
+        active = np.array(active, dtype=bool)
     else:
         s = (math.sqrt(alpha[0]), math.sqrt(alpha[1]), math.sqrt(alpha[2]))
     return _force_qp(p, n, p_o, active, W_des, f_prev, mu, s, f_min)

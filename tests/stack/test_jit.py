@@ -1,0 +1,145 @@
+"""The compiled kernels of the per-tick path (:mod:`stack.jit`).
+
+- every kernel is compiled for its one signature when its module is imported, and a
+  call with the per-tick types compiles nothing more (no JIT pause on a tick);
+- the contact-estimate kernel equals the former numpy formulation (seeded random
+  fingers: touching, lifted, never touched) up to the order of 3-term sums;
+- the public force-QP builder takes any array layout (Fortran order, read-only,
+  lists) with the same result; the trusted call refuses non-contiguous arrays with a
+  ``TypeError`` rather than computing on them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from stack import controller as ctl
+from stack import forces as F
+from stack import jit
+
+KERNELS = (F._force_qp_kernel, ctl._contact_kernel)
+SEED = 20261218
+#: Tolerance of kernel vs numpy: ulps of the largest entry (sum order of 3 terms).
+ULPS = 4
+
+
+def test_settings_are_what_the_module_doc_says():
+    assert jit.SETTINGS == {"cache": True, "nogil": True, "fastmath": False, "error_model": "numpy"}
+
+
+@pytest.mark.parametrize("kernel", KERNELS, ids=lambda k: k.__name__)
+def test_kernels_compiled_once_at_import(kernel):
+    assert len(kernel.signatures) == 1
+
+
+def test_a_closed_loop_tick_compiles_nothing_more():
+    """A second of the default task (approach, grasp, then force QPs every tick) adds no
+    signature: the controller calls every kernel with the types it was compiled for."""
+    from stack.controller import Mode
+    from stack.experiment import ExperimentSpec, run_experiment
+
+    result = run_experiment(ExperimentSpec(duration=1.0))
+    assert (np.asarray(result.series["mode"]) == Mode.HOLD).any()  # the QP ran
+    for kernel in KERNELS:
+        assert len(kernel.signatures) == 1, kernel.__name__
+
+
+def _former_contacts(tip_rot, location, flags, force, threshold, last, tip_pos, obj_pos, r, Jv, Jw):
+    """The contact estimate as computed before the kernel (whole-array numpy)."""
+    in_contact = flags & (force > threshold)
+    u = np.matmul(tip_rot, location[:, :, None])
+    uu = np.matmul(u.transpose(0, 2, 1), u)[:, :, 0]
+    np.copyto(last, -(u[:, :, 0] / np.sqrt(np.where(in_contact[:, None], uu, 1.0))),
+              where=in_contact[:, None])
+    for k in range(4):
+        if not in_contact[k] and np.isnan(last[k, 0]):
+            d = tip_pos[k] - obj_pos
+            d[2] = 0.0
+            last[k] = d / max(np.linalg.norm(d), 1e-9)
+    normals = last.copy()
+    points = tip_pos - r * normals
+    rr = points - tip_pos
+    S = np.zeros((4, 3, 3))
+    S[:, 0, 1], S[:, 0, 2], S[:, 1, 0] = -rr[:, 2], rr[:, 1], rr[:, 2]
+    S[:, 1, 2], S[:, 2, 0], S[:, 2, 1] = -rr[:, 0], -rr[:, 1], rr[:, 0]
+    return points, normals, Jv - S @ Jw, in_contact
+
+
+def _random_rotation(rng):
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    return q * np.sign(np.linalg.det(q))
+
+
+def _assert_close(a, b):
+    tol = ULPS * np.finfo(float).eps * max(np.abs(b).max(), 1e-300)
+    np.testing.assert_allclose(a, b, rtol=0.0, atol=tol)
+
+
+def test_contact_kernel_equals_the_numpy_formulation():
+    rng = np.random.default_rng(SEED)
+    for _ in range(300):
+        tip_rot = np.array([_random_rotation(rng) for _ in range(4)])
+        loc = rng.normal(size=(4, 3))
+        loc /= np.linalg.norm(loc, axis=1, keepdims=True)
+        flags = rng.random(4) < 0.7
+        force = rng.uniform(0.0, 2.0, 4)
+        last = rng.normal(size=(4, 3))
+        last[rng.random(4) < 0.3] = np.nan  # never touched
+        tip_pos = rng.normal(scale=0.05, size=(4, 3))
+        obj_pos = rng.normal(scale=0.01, size=3)
+        Jv, Jw = rng.normal(scale=0.05, size=(4, 3, 3)), rng.normal(size=(4, 3, 3))
+        args = (tip_rot, loc, flags, force, 0.1)
+        rest = (tip_pos, obj_pos, 0.012, Jv, Jw)
+        last_k, last_r = last.copy(), last.copy()
+        got = ctl._contact_kernel(*args, last_k, *rest)
+        ref = _former_contacts(*args, last_r, *rest)
+        np.testing.assert_array_equal(got[3], ref[3])
+        for a, b in zip(got[:3], ref[:3]):
+            _assert_close(a, b)
+        _assert_close(last_k, last_r)  # the last normals are updated in place alike
+        assert np.isfinite(last_k).all()
+
+
+def _force_qp_args():
+    rng = np.random.default_rng(SEED + 1)
+    p = rng.normal(scale=0.04, size=(4, 3))
+    n = p / np.linalg.norm(p, axis=1, keepdims=True)
+    return dict(p=p, n=n, p_o=np.zeros(3), active=np.array([True, True, False, True]),
+                W_des=np.array([0.1, -0.2, 5.0, 0.01, 0.0, -0.02]), f_prev=rng.normal(size=12),
+                mu=0.8, alpha=F.PAPER_ALPHA, f_min=0.5)
+
+
+def _same_qp(a: F.ForceQP, b: F.ForceQP):
+    for name in ("A", "b", "lb", "ub", "H", "g"):
+        np.testing.assert_array_equal(getattr(a.qp, name), getattr(b.qp, name))
+    for name in ("B", "f0", "G"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+
+
+@pytest.mark.parametrize("layout", ["fortran", "readonly", "list", "strided"])
+def test_public_force_qp_takes_any_layout(layout):
+    args = _force_qp_args()
+    ref = F.build_force_qp(**args)
+    other = {}
+    for name in ("p", "n", "p_o", "W_des", "f_prev", "active"):
+        x = args[name]
+        if layout == "fortran":
+            x = np.asfortranarray(x)
+        elif layout == "readonly":
+            x = x.copy()
+            x.setflags(write=False)
+        elif layout == "list":
+            x = x.tolist()
+        else:  # every other entry of a twice as long array
+            y = np.repeat(x, 2, axis=0)
+            x = y[::2]
+        other[name] = x
+    _same_qp(F.build_force_qp(**{**args, **other}), ref)
+
+
+def test_trusted_force_qp_refuses_non_contiguous_arrays():
+    args = _force_qp_args()
+    args["n"] = np.asfortranarray(args["n"])
+    with pytest.raises(TypeError, match="No matching definition"):
+        F.build_force_qp(**args, check=False)
