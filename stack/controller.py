@@ -326,6 +326,53 @@ def _observation_vector(obs: Observation) -> np.ndarray | None:
 _OBS_SLICES = {"force": slice(24, 28), "location": slice(28, 40), "object_pos": slice(40, 43)}
 
 
+@kernel("Tuple((f8[:, ::1], f8[::1], f8[::1], b1[::1], b1))"
+        "(f8[::1], f8[:, ::1], f8[:, ::1], f8[::1], b1[::1], f8, f8, f8[:, ::1], f8[:, ::1],"
+        " f8[:, ::1], f8[::1], f8[::1], f8[:, ::1], f8[::1], f8[::1])")
+def _tracking_kernel(v, tip_pos, normals, q, in_contact, t, reacquire_after, anchor, anchor_n,
+                     touch_q, off_since, des_pos, des_rot, des_vel, des_angvel):  # pragma: no cover
+    """Vision and touch of one tick (compiled, see :mod:`stack.jit`): ``(R, e, ė, far,
+    ok)`` from the observation vector ``v`` (:func:`_observation_vector`).
+
+    ``R`` (3, 3): the object's orientation from its quaternion (normalised; ``ok`` False
+    for a zero quaternion, then nothing else is computed). Per finger in contact (in
+    place): ``anchor`` = Rᵀ(p_tip − x_o) [m] and ``anchor_n`` = Rᵀn, where it touches in
+    the object's frame, ``touch_q`` its joint angles [rad], ``off_since`` NaN; a finger
+    off the surface keeps them and ``off_since`` the time [s] it left. ``far``: off for at
+    least ``reacquire_after`` [s]. ``e = [x_o − p_des; rotation_error(R, R_des)]`` [m |
+    rad] and ``ė = [v_o − v_des; ω_o − ω_des]`` [m/s | rad/s] (eq. 11)."""
+    R = np.empty((3, 3))
+    e = np.empty(6)
+    e_dot = np.empty(6)
+    far = np.zeros(4, np.bool_)
+    qw, qx, qy, qz = v[43], v[44], v[45], v[46]
+    nq = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    if not nq > 0.0:
+        return R, e, e_dot, far, False
+    w, x, y, z = qw / nq, qx / nq, qy / nq, qz / nq
+    R[0, 0], R[0, 1], R[0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)
+    R[1, 0], R[1, 1], R[1, 2] = 2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)
+    R[2, 0], R[2, 1], R[2, 2] = 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)
+    for k in range(4):
+        if in_contact[k]:
+            d0, d1, d2 = tip_pos[k, 0] - v[40], tip_pos[k, 1] - v[41], tip_pos[k, 2] - v[42]
+            for j in range(3):
+                anchor[k, j] = d0 * R[0, j] + d1 * R[1, j] + d2 * R[2, j]
+                anchor_n[k, j] = normals[k, 0] * R[0, j] + normals[k, 1] * R[1, j] + normals[k, 2] * R[2, j]
+                touch_q[k, j] = q[3 * k + j]
+            off_since[k] = math.nan
+        elif math.isnan(off_since[k]):
+            off_since[k] = t
+        far[k] = t - off_since[k] >= reacquire_after - 1e-9  # NaN (in contact): False
+    rot = forces._rotation_error_kernel(R, des_rot)
+    for i in range(3):
+        e[i] = v[40 + i] - des_pos[i]
+        e[3 + i] = rot[i]
+        e_dot[i] = v[47 + i] - des_vel[i]
+        e_dot[3 + i] = v[50 + i] - des_angvel[i]
+    return R, e, e_dot, far, True
+
+
 @kernel("Tuple((f8[:, ::1], f8[:, ::1], f8[:, :, ::1], b1[::1]))"
         "(f8[:, :, ::1], f8[:, ::1], b1[::1], f8[::1], f8, f8[:, ::1], f8[:, ::1], f8[::1], f8,"
         " f8[:, :, ::1], f8[:, :, ::1])")
@@ -701,30 +748,24 @@ class DualStageController:
                 diag.mode = self.mode
                 return tau
 
-        # ---- where each finger touches the object, in the object's frame (vision), and how
-        # long each finger has been off the surface (re-acquire, see GaitConfig)
-        R = quat_to_matrix(*obs.object_quat)
-        touch = c.in_contact[:, None]
-        np.copyto(self._anchor, (kin.tip_positions - obs.object_pos) @ R, where=touch)  # Rᵀ(p − x_o)
-        np.copyto(self._anchor_n, c.normals @ R, where=touch)
-        np.copyto(self._touch_q, q, where=touch)
-        off = self._off_since
-        off[c.in_contact] = np.nan
-        off[~c.in_contact & np.isnan(off)] = obs.t
-        far = obs.t - off >= cfg.gait.reacquire_after - 1e-9  # NaN (in contact): False
-        if broken is not None:
-            far &= ~broken
-
-        # ---- the desired object motion and the tracking error (vision vs. trajectory); off
-        # track (GaitConfig.track_*) the desired motion pauses (TaskConfig.pause_off_track)
+        # ---- the desired object motion (off track, GaitConfig.track_*, it pauses:
+        # TaskConfig.pause_off_track); where each finger touches the object, in the object's
+        # frame (vision), how long each finger has been off the surface (re-acquire, see
+        # GaitConfig), and the tracking error (vision vs. trajectory): _tracking_kernel
         if self._paused:
             self.t_manip0 += obs.t - self._t_prev  # the trajectory's clock stands still
         self._t_prev = obs.t
         des = self.trajectory(obs.t - self.t_manip0)
         if self._paused:
             des = des.at_rest()
-        e = np.concatenate([obs.object_pos - des.position, forces.rotation_error(R, des.rotation, check=False)])
-        e_dot = np.concatenate([obs.object_linvel - des.velocity, obs.object_angvel - des.angular_velocity])
+        R, e, e_dot, far, ok = _tracking_kernel(
+            self._obs_v, kin.tip_positions, c.normals, self._obs_v[:12], c.in_contact,
+            float(obs.t), cfg.gait.reacquire_after, self._anchor, self._anchor_n, self._touch_q, self._off_since,
+            des.position, des.rotation, des.velocity, des.angular_velocity)
+        if not ok:
+            raise ValueError("zero quaternion")
+        if broken is not None:
+            far &= ~broken
         ep, eo, ev = e[:3], e[3:], e_dot[:3]
         g = cfg.gait
         on_track = (math.sqrt(ep.dot(ep)) <= g.track_position_error

@@ -1,8 +1,8 @@
 """Manipulation controller maths (paper Sec. 5): impedance law, friction pyramids, grasp
 map, contact-force QP and joint torques.
 
-numpy and one compiled kernel (the force QP's arrays, :mod:`stack.jit`), no solver
-calls: :func:`build_force_qp` returns a :class:`ForceQP` wrapping a
+numpy and compiled kernels (the force QP's arrays, the rotation error; :mod:`stack.jit`),
+no solver calls: :func:`build_force_qp` returns a :class:`ForceQP` wrapping a
 :class:`~stack.solvers.problems.BoxQP` that a persistent backend solves every tick (2 ms).
 
 Conventions (world frame, SI, ``N_CONTACTS = 4`` fingertip contacts):
@@ -352,30 +352,51 @@ def rotation_error(R, R_des, *, check: bool = True) -> np.ndarray:
     Args:
         R: Actual orientation ``R_o``, shape (3, 3).
         R_des: Desired orientation, shape (3, 3).
-        check: ``False``: trusted call (see the module doc): both finite float arrays
-            (3, 3).
+        check: ``False``: trusted call (see the module doc): both finite float64 arrays
+            (3, 3), C-contiguous (the compiled kernel's signature, :mod:`stack.jit`).
 
     Returns:
         Rotation vector (3,) [rad].
     """
     if check:
-        R = _array("R", R, (3, 3))
-        R_des = _array("R_des", R_des, (3, 3))
-    E = R @ R_des.T
-    (e00, e01, e02), (e10, e11, e12), (e20, e21, e22) = E.tolist()
-    v = 0.5 * np.array((e21 - e12, e02 - e20, e10 - e01))
-    c = min(1.0, max(-1.0, 0.5 * (e00 + e11 + e22 - 1.0)))
-    s = math.sqrt(v @ v)
-    theta = float(np.arctan2(s, c))
+        R = np.array(_array("R", R, (3, 3)), order="C")  # the kernel's layout (own copies)
+        R_des = np.array(_array("R_des", R_des, (3, 3)), order="C")
+    return _rotation_error_kernel(R, R_des)
+
+
+@kernel("f8[::1](f8[:, ::1], f8[:, ::1])")
+def _rotation_error_kernel(R, R_des):  # pragma: no cover (compiled)
+    """:func:`rotation_error` (compiled, see :mod:`stack.jit`): the SO(3) log of ``E = R
+    R_desᵀ`` (the products summed in index order) as documented there."""
+    E = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            E[i, j] = R[i, 0] * R_des[j, 0] + R[i, 1] * R_des[j, 1] + R[i, 2] * R_des[j, 2]
+    v0, v1, v2 = 0.5 * (E[2, 1] - E[1, 2]), 0.5 * (E[0, 2] - E[2, 0]), 0.5 * (E[1, 0] - E[0, 1])
+    c = min(1.0, max(-1.0, 0.5 * (E[0, 0] + E[1, 1] + E[2, 2] - 1.0)))
+    s = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+    theta = math.atan2(s, c)
+    out = np.zeros(3)
     if c >= _LOG_NEAR_PI_COS:
-        return v * (theta / s) if s > 0.0 else np.zeros(3)
-    uu = (0.5 * (E + E.T) - c * np.eye(3)) / (1.0 - c)
-    i = int(np.argmax(np.diag(uu)))
-    u = uu[:, i] / np.sqrt(uu[i, i])
-    u /= np.linalg.norm(u)
-    if u @ v < 0.0:
-        u = -u
-    return theta * u
+        if s > 0.0:
+            k = theta / s
+            out[0], out[1], out[2] = v0 * k, v1 * k, v2 * k
+        return out
+    # near π: the axis from the symmetric part (E + Eᵀ)/2 − c I = (1 − c) u uᵀ, the column
+    # of its largest diagonal entry (the first of equal ones), sign from u · v ≥ 0
+    i = 0
+    best = -math.inf
+    for j in range(3):
+        d = (E[j, j] - c) / (1.0 - c)
+        if d > best:
+            i, best = j, d
+    for j in range(3):
+        out[j] = ((0.5 * (E[j, i] + E[i, j]) - (c if j == i else 0.0)) / (1.0 - c)) / math.sqrt(best)
+    nu = math.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2])
+    sign = -1.0 if (out[0] * v0 + out[1] * v1 + out[2] * v2) / nu < 0.0 else 1.0
+    for j in range(3):
+        out[j] = sign * theta * (out[j] / nu)
+    return out
 
 
 # ----------------------------------------------------------------------------------------

@@ -2,8 +2,9 @@
 
 - every kernel is compiled for its one signature when its module is imported, and a
   call with the per-tick types compiles nothing more (no JIT pause on a tick);
-- the contact-estimate kernel equals the former numpy formulation (seeded random
-  fingers: touching, lifted, never touched) up to the order of 3-term sums;
+- the contact-estimate and tracking kernels equal the former numpy formulation (seeded
+  random fingers: touching, lifted, never touched; object poses and desired motions
+  with errors up to π) up to the order of 3-term sums;
 - the public force-QP builder takes any array layout (Fortran order, read-only,
   lists) with the same result; the trusted call refuses non-contiguous arrays with a
   ``TypeError`` rather than computing on them.
@@ -18,7 +19,7 @@ from stack import controller as ctl
 from stack import forces as F
 from stack import jit
 
-KERNELS = (F._force_qp_kernel, ctl._contact_kernel)
+KERNELS = (F._force_qp_kernel, F._rotation_error_kernel, ctl._contact_kernel, ctl._tracking_kernel)
 SEED = 20261218
 #: Tolerance of kernel vs numpy: ulps of the largest entry (sum order of 3 terms).
 ULPS = 4
@@ -143,3 +144,73 @@ def test_trusted_force_qp_refuses_non_contiguous_arrays():
     args["n"] = np.asfortranarray(args["n"])
     with pytest.raises(TypeError, match="No matching definition"):
         F.build_force_qp(**args, check=False)
+
+
+def _former_rotation_error(R, R_des):
+    """The SO(3) log as computed before the kernel (numpy; the doc of rotation_error)."""
+    E = R @ R_des.T
+    v = 0.5 * np.array((E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1]))
+    c = min(1.0, max(-1.0, 0.5 * (np.trace(E) - 1.0)))
+    s = float(np.sqrt(v @ v))
+    theta = float(np.arctan2(s, c))
+    if c >= -0.5:
+        return v * (theta / s) if s > 0.0 else np.zeros(3)
+    uu = (0.5 * (E + E.T) - c * np.eye(3)) / (1.0 - c)
+    i = int(np.argmax(np.diag(uu)))
+    u = uu[:, i] / np.sqrt(uu[i, i])
+    u /= np.linalg.norm(u)
+    return theta * (-u if u @ v < 0.0 else u)
+
+
+def test_rotation_error_kernel_equals_the_numpy_formulation():
+    rng = np.random.default_rng(SEED + 2)
+    for i in range(400):
+        R_des = _random_rotation(rng)
+        axis = rng.normal(size=3)
+        angle = rng.uniform(0.0, np.pi) if i % 2 else np.pi - rng.uniform(0.0, 1e-3)
+        R = ctl.quat_to_matrix(np.cos(angle / 2), *(np.sin(angle / 2) * axis / np.linalg.norm(axis))) @ R_des
+        got, ref = F.rotation_error(R, R_des, check=False), _former_rotation_error(R, R_des)
+        np.testing.assert_allclose(got, ref, rtol=0.0, atol=16 * np.finfo(float).eps)
+
+
+def test_tracking_kernel_equals_the_numpy_formulation():
+    rng = np.random.default_rng(SEED + 3)
+    for i in range(300):
+        v = rng.normal(size=53)
+        v[40:43] *= 0.05
+        in_contact = rng.random(4) < 0.6
+        tip_pos = v[40:43] + rng.normal(scale=0.05, size=(4, 3))
+        normals = rng.normal(size=(4, 3))
+        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+        state = [np.full((4, 3), np.nan) if i % 3 == 0 else rng.normal(size=(4, 3)) for _ in range(3)]
+        off = np.where(rng.random(4) < 0.5, np.nan, rng.uniform(0.0, 1.0, 4))
+        t, after = 1.0 + rng.random(), 0.3
+        des = (rng.normal(size=3), _random_rotation(rng), rng.normal(size=3), rng.normal(size=3))
+        mine = [x.copy() for x in state] + [off.copy()]
+        R, e, e_dot, far, ok = ctl._tracking_kernel(v, tip_pos, normals, v[:12], in_contact, t, after,
+                                                    *mine, *des)
+        assert ok
+        R_ref = ctl.quat_to_matrix(*v[43:47])
+        _assert_close(R, R_ref)
+        ref = [x.copy() for x in state] + [off.copy()]
+        touch = in_contact[:, None]
+        np.copyto(ref[0], (tip_pos - v[40:43]) @ R_ref, where=touch)
+        np.copyto(ref[1], normals @ R_ref, where=touch)
+        np.copyto(ref[2], v[:12].reshape(4, 3), where=touch)
+        ref[3][in_contact] = np.nan
+        ref[3][~in_contact & np.isnan(ref[3])] = t
+        for a, b in zip(mine, ref):
+            np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
+            _assert_close(np.nan_to_num(a), np.nan_to_num(b))
+        np.testing.assert_array_equal(far, t - ref[3] >= after - 1e-9)
+        e_ref = np.concatenate([v[40:43] - des[0], _former_rotation_error(R_ref, des[1])])
+        np.testing.assert_allclose(e, e_ref, rtol=0.0, atol=64 * np.finfo(float).eps)
+        np.testing.assert_array_equal(e_dot, np.concatenate([v[47:50] - des[2], v[50:53] - des[3]]))
+
+
+def test_tracking_kernel_reports_a_zero_quaternion():
+    v = np.zeros(53)
+    out = ctl._tracking_kernel(v, np.zeros((4, 3)), np.ones((4, 3)), v[:12], np.ones(4, bool), 0.0, 0.3,
+                               np.zeros((4, 3)), np.zeros((4, 3)), np.zeros((4, 3)), np.zeros(4),
+                               np.zeros(3), np.eye(3), np.zeros(3), np.zeros(3))
+    assert not out[-1]

@@ -383,7 +383,7 @@ def test_kinematics_trusted():
 RECORDED = {
     "quality": ("select_breaking_finger", "grasp_quality", "quality_rate_coefficients"),
     "planner": ("build_gait_lp", "velocity_force_torque"),
-    "forces": ("build_force_qp", "rotation_error"),
+    "forces": ("build_force_qp",),  # rotation_error: inside the tracking kernel (test_jit)
 }
 
 
@@ -471,8 +471,6 @@ def test_recorded_planner(recorded):
 
 
 def test_recorded_rotation_impedance_kinematics(recorded):
-    for args, kw in recorded["rotation_error"]:
-        check_rotation(args)
     for args, integral in recorded["desired_wrench"]:
         check_desired_wrench(args, integral)
     model = HandModel(armature=ARMATURE)
