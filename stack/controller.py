@@ -718,8 +718,8 @@ class DualStageController:
     def _step(self, obs: Observation, diag: Diagnostics, t_start: float) -> np.ndarray:
         """The control law of one tick (finite observation); returns τ (12,) [N·m]."""
         cfg = self.config
-        q = obs.q.reshape(4, 3)
-        qdot = obs.qdot.reshape(4, 3)
+        q = self._obs_v[:12].reshape(4, 3)  # contiguous float64 views (the kernels' layout)
+        qdot = self._obs_v[12:24].reshape(4, 3)
         kin = self.model.kinematics(obs.q)
         c = self._contacts(obs, kin)
         broken = None

@@ -42,6 +42,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .jit import kernel
+
 __all__ = [
     "W1_DEFAULT",
     "W2_DEFAULT",
@@ -339,23 +341,101 @@ def grasp_quality(q, q_min, q_max, p, free, *, w1: float = W1_DEFAULT,
         p: Contact / fingertip points, shape (4, 3) [m].
         free: Index ``I_b`` of the free finger, 0..3.
         w1, w2: Weights of eq. (3), ``> 0`` (paper: 0.99 and 0.01).
-        check: ``False``: trusted call, no validation (see the module doc): ``q``,
-            ``q_min``, ``q_max``, ``p`` finite float arrays (4, 3) with ``q_max > q_min``,
-            ``free`` an int 0..3, ``w1``, ``w2`` floats > 0. Collinear static contacts
-            still raise.
+        check: ``False``: trusted call, no validation (see the module doc): ``q``, ``p``
+            finite float64 arrays (4, 3), ``q_min``, ``q_max`` finite float64 (4, 3) or
+            (3,) with ``q_max > q_min``, all C-contiguous (the compiled kernel's
+            signature, :mod:`stack.jit`), ``free`` an int 0..3, ``w1``, ``w2`` floats
+            > 0. Collinear static contacts still raise.
     """
     if check:
         free = _finger_index("free", free)
-        p = _array("p", p, (N_FINGERS, 3))
+        p = np.array(_array("p", p, (N_FINGERS, 3)), order="C")  # the kernel's layout (copies)
         w1, w2 = _weights(w1, w2)
-        rows = p.tolist()
-        q_o = _object_quality([rows[i] for i in _OTHERS_ROWS[free]], rows[free])
-        q_h = hand_manipulability(q, q_min, q_max)
+        q_o, a2, longest2 = _object_quality_kernel(p, free)  # collinear: before q's checks
+        if q_o != q_o:
+            _raise_collinear(a2, longest2)
+        q = np.array(_array("q", q, (N_FINGERS, N_JOINTS)), order="C")
+        lo, hi = _limits(q_min, q_max, q.shape)
+        q_min, q_max = _per_finger(lo), _per_finger(hi)
+    elif q_min.ndim == 1:  # the same limits for every finger
+        q_min, q_max = _per_finger(q_min), _per_finger(q_max)
+    Q, q_o, q_h, a2, longest2 = _grasp_quality_kernel(q, q_min, q_max, p, free, w1, w2)
+    if q_o != q_o:  # NaN: collinear static contacts
+        _raise_collinear(a2, longest2)
+    return GraspQuality(Q=Q, Q_o=q_o, Q_h=q_h, free=free)
+
+
+@kernel("f8(f8[:, ::1], f8[:, ::1], f8[:, ::1])")
+def _hand_manipulability_kernel(q, lo, hi):  # pragma: no cover (compiled)
+    """``Q_h`` of eq. (1) on (4, 3) arrays: ``−½ Σ r²``, ``r = (q − q̄)/(q_max − q_min)``,
+    the 12 squares summed as numpy's pairwise sum does (8 partial sums, then the rest)."""
+    sq = np.empty(12)
+    for k in range(4):
+        for i in range(3):
+            r = (q[k, i] - 0.5 * (lo[k, i] + hi[k, i])) / (hi[k, i] - lo[k, i])
+            sq[3 * k + i] = r * r
+    total = ((sq[0] + sq[1]) + (sq[2] + sq[3])) + ((sq[4] + sq[5]) + (sq[6] + sq[7]))
+    for i in range(8, 12):
+        total += sq[i]
+    return -0.5 * total
+
+
+@kernel("Tuple((f8, f8, f8))(f8[:, ::1], i8)")
+def _object_quality_kernel(p, free):  # pragma: no cover (compiled)
+    """``(Q_o, 2·area, longest edge²)`` of eq. (2) [m²] with ``p[free]`` free and the other
+    rows (index order) static: :func:`_plane_geometry` (``axes=False``) and
+    :func:`_object_quality`, the same operations; ``Q_o`` NaN for collinear static
+    contacts."""
+    if free == 0:
+        i1, i2, i3 = 1, 2, 3
+    elif free == 1:
+        i1, i2, i3 = 0, 2, 3
+    elif free == 2:
+        i1, i2, i3 = 0, 1, 3
     else:
-        rows = p.tolist()
-        q_o = _object_quality([rows[i] for i in _OTHERS_ROWS[free]], rows[free])
-        q_h = _hand_manipulability(q, q_min, q_max)
-    return GraspQuality(Q=w1 * q_o + w2 * q_h, Q_o=q_o, Q_h=q_h, free=free)
+        i1, i2, i3 = 0, 1, 2
+    p1x, p1y, p1z = p[i1, 0], p[i1, 1], p[i1, 2]
+    ux, uy, uz = p[i2, 0] - p1x, p[i2, 1] - p1y, p[i2, 2] - p1z
+    wx, wy, wz = p[i3, 0] - p1x, p[i3, 1] - p1y, p[i3, 2] - p1z
+    rx, ry, rz = p[free, 0] - p1x, p[free, 1] - p1y, p[free, 2] - p1z
+    nx, ny, nz = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
+    a2 = math.sqrt(nx * nx + ny * ny + nz * nz)
+    uu = ux * ux + uy * uy + uz * uz
+    ww = wx * wx + wy * wy + wz * wz
+    vv = (wx - ux) ** 2 + (wy - uy) ** 2 + (wz - uz) ** 2
+    longest2 = max(uu, ww, vv)
+    if not a2 > _DEGENERATE_REL_TOL * longest2:
+        return math.nan, a2, longest2
+    lu = math.sqrt(uu)
+    w1 = (wx * ux + wy * uy + wz * uz) / lu
+    w2 = a2 / lu
+    x1 = (rx * ux + ry * uy + rz * uz) / lu
+    cx, cy, cz = uy * rz - uz * ry, uz * rx - ux * rz, ux * ry - uy * rx
+    x2 = (nx * cx + ny * cy + nz * cz) / (a2 * lu)
+    extra = 0.0  # Σ_e max(0, −d_e), left to right
+    for de in (lu * x2, (w1 - lu) * x2 - w2 * (x1 - lu), -w1 * (x2 - w2) + w2 * (x1 - w1)):
+        if de < 0.0:
+            extra += -de
+    return a2 + extra, a2, longest2
+
+
+@kernel("Tuple((f8, f8, f8, f8, f8))(f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], i8, f8, f8)")
+def _grasp_quality_kernel(q, lo, hi, p, free, w1, w2):  # pragma: no cover (compiled)
+    """``(Q, Q_o, Q_h, 2·area, longest edge²)`` of :func:`grasp_quality` (compiled, see
+    :mod:`stack.jit`); ``Q_o`` NaN for collinear static contacts."""
+    q_o, a2, longest2 = _object_quality_kernel(p, free)
+    if q_o != q_o:
+        return math.nan, math.nan, math.nan, a2, longest2
+    q_h = _hand_manipulability_kernel(q, lo, hi)
+    return w1 * q_o + w2 * q_h, q_o, q_h, a2, longest2
+
+
+def _raise_collinear(a2: float, longest2: float) -> None:
+    raise ValueError(
+        "object_quality: the static contacts p1, p2, p3 are (nearly) collinear or "
+        f"coincident (2·area = {a2:.3e} m², longest edge² = {longest2:.3e} m²); "
+        "the plane of eq. (2) is undefined"
+    )
 
 
 def quality(q, q_min, q_max, p, free, *, w1: float = W1_DEFAULT,
@@ -600,9 +680,10 @@ def select_breaking_finger(q, q_min, q_max, p, w1: float = W1_DEFAULT,
         exclude: Fingers that may not be chosen (ours: the controller's gait-start
             check, see :class:`stack.config.GaitConfig`); the best of the others.
         check: ``False``: trusted call, no validation (see the module doc): ``q``, ``p``
-            finite float arrays (4, 3), ``q_min``, ``q_max`` finite (4, 3) or (3,) with
-            ``q_max > q_min``, ``w1``, ``w2`` floats > 0, ``current`` None or an int 0..3,
-            ``exclude`` a collection of ints 0..3.
+            finite float64 arrays (4, 3), ``q_min``, ``q_max`` finite float64 (4, 3) or
+            (3,) with ``q_max > q_min``, all C-contiguous (the compiled kernel's
+            signature, :mod:`stack.jit`), ``w1``, ``w2`` floats > 0, ``current`` None or
+            an int 0..3, ``exclude`` a collection of ints 0..3.
 
     Returns:
         The finger index 0..3, or −1 if ``exclude`` holds every finger.
@@ -610,22 +691,66 @@ def select_breaking_finger(q, q_min, q_max, p, w1: float = W1_DEFAULT,
     if check:
         if current is not None:
             return _finger_index("current", current)
-        q = _array("q", q, (N_FINGERS, N_JOINTS))
-        q_min, q_max = _limits(q_min, q_max, q.shape)
-        p = _array("p", p, (N_FINGERS, 3))
+        q = np.array(_array("q", q, (N_FINGERS, N_JOINTS)), order="C")  # the kernel's layout
+        lo, hi = _limits(q_min, q_max, q.shape)
+        q_min, q_max = _per_finger(lo), _per_finger(hi)
+        p = np.array(_array("p", p, (N_FINGERS, 3)), order="C")
         w1, w2 = _weights(w1, w2)
         exclude = [_finger_index("exclude", k) for k in exclude]
     elif current is not None:
         return current
-    r = (q - 0.5 * (q_min + q_max)) / (q_max - q_min)  # (3,) limits broadcast over the fingers
-    # finger manipulability per finger (np.add.reduce is what np.sum calls)
-    fm = [-x for x in np.add.reduce(r * r, axis=1).tolist()]
-    rq = _remaining_qualities(p.tolist())
-    # argmax over the allowed fingers of w1 rq − w2 fm on Python floats: the first maximum
-    # (or the first NaN, as np.argmax); −1 if none is allowed
-    best, top = -1, math.nan
-    for k in (range(N_FINGERS) if not exclude else [k for k in range(N_FINGERS) if k not in exclude]):
-        score = w1 * rq[k] - w2 * fm[k]
+    elif q_min.ndim == 1:  # the same limits for every finger
+        q_min, q_max = _per_finger(q_min), _per_finger(q_max)
+    if exclude:
+        allowed = np.ones(N_FINGERS, dtype=bool)
+        allowed[list(exclude)] = False
+    else:
+        allowed = _ALL_FINGERS
+    return int(_select_kernel(q, q_min, q_max, p, w1, w2, allowed))
+
+
+def _per_finger(limit: np.ndarray) -> np.ndarray:
+    """Joint limits (3,) as the (4, 3) C-contiguous array of the kernels."""
+    return np.array(np.broadcast_to(limit, (N_FINGERS, N_JOINTS)), order="C")
+
+
+#: Every finger allowed (the argument of :func:`_select_kernel` without ``exclude``; never
+#: written: a kernel argument cannot be a read-only array).
+_ALL_FINGERS = np.ones(N_FINGERS, dtype=bool)
+
+
+@kernel("i8(f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8, f8, b1[::1])")
+def _select_kernel(q, lo, hi, p, w1, w2, allowed):  # pragma: no cover (compiled)
+    """:func:`select_breaking_finger` (compiled, see :mod:`stack.jit`): the first maximum
+    over the ``allowed`` fingers of ``w1 · remaining_quality − w2 · finger_manipulability``
+    (or the first NaN score, as ``np.argmax``); −1 if none is allowed. The same operations
+    as :func:`_remaining_qualities` and numpy's ``add.reduce(r * r, axis=1)`` (left to
+    right)."""
+    best = -1
+    top = math.nan
+    for k in range(4):
+        if not allowed[k]:
+            continue
+        acc = 0.0
+        for i in range(3):
+            r = (q[k, i] - 0.5 * (lo[k, i] + hi[k, i])) / (hi[k, i] - lo[k, i])
+            acc = r * r if i == 0 else acc + r * r
+        fm = -acc
+        if k == 0:
+            a, b, c = 1, 2, 3
+        elif k == 1:
+            a, b, c = 0, 2, 3
+        elif k == 2:
+            a, b, c = 0, 1, 3
+        else:
+            a, b, c = 0, 1, 2
+        ux, uy, uz = p[b, 0] - p[a, 0], p[b, 1] - p[a, 1], p[b, 2] - p[a, 2]
+        wx, wy, wz = p[c, 0] - p[a, 0], p[c, 1] - p[a, 1], p[c, 2] - p[a, 2]
+        nx = uy * wz - uz * wy
+        ny = uz * wx - ux * wz
+        nz = ux * wy - uy * wx
+        rq = math.sqrt(nx * nx + ny * ny + nz * nz)
+        score = w1 * rq - w2 * fm
         if best < 0 or not score <= top:
             best, top = k, score
             if score != score:

@@ -5,6 +5,9 @@
 - the contact-estimate and tracking kernels equal the former numpy formulation (seeded
   random fingers: touching, lifted, never touched; object poses and desired motions
   with errors up to π) up to the order of 3-term sums;
+- the grasp-quality kernels (eq. 1-3) equal the Python-float / numpy code of the public
+  :func:`~stack.quality.object_quality` and :func:`~stack.quality.hand_manipulability`
+  bit for bit (the breaking-finger selection is pinned in ``test_trusted_paths``);
 - the public force-QP builder takes any array layout (Fortran order, read-only,
   lists) with the same result; the trusted call refuses non-contiguous arrays with a
   ``TypeError`` rather than computing on them.
@@ -18,8 +21,11 @@ import pytest
 from stack import controller as ctl
 from stack import forces as F
 from stack import jit
+from stack import quality as qm
 
-KERNELS = (F._force_qp_kernel, F._rotation_error_kernel, ctl._contact_kernel, ctl._tracking_kernel)
+KERNELS = (F._force_qp_kernel, F._rotation_error_kernel, ctl._contact_kernel, ctl._tracking_kernel,
+           qm._grasp_quality_kernel, qm._object_quality_kernel, qm._hand_manipulability_kernel,
+           qm._select_kernel)
 SEED = 20261218
 #: Tolerance of kernel vs numpy: ulps of the largest entry (sum order of 3 terms).
 ULPS = 4
@@ -214,3 +220,27 @@ def test_tracking_kernel_reports_a_zero_quaternion():
                                np.zeros((4, 3)), np.zeros((4, 3)), np.zeros((4, 3)), np.zeros(4),
                                np.zeros(3), np.eye(3), np.zeros(3), np.zeros(3))
     assert not out[-1]
+
+
+def test_grasp_quality_kernel_is_the_python_code_bit_for_bit():
+    rng = np.random.default_rng(SEED + 4)
+    lo, hi = np.array([-0.17, -0.79, -0.17]), np.array([2.36, 0.79, 2.97])
+    lo4, hi4 = np.tile(lo, (4, 1)), np.tile(hi, (4, 1))
+    for i in range(500):
+        q = rng.uniform(lo - 0.2, hi + 0.2, size=(4, 3))
+        p = rng.normal(scale=0.04, size=(4, 3))
+        free = i % 4
+        g = qm.grasp_quality(q, lo4, hi4, p, free, w1=0.99, w2=0.01, check=False)
+        others = [p[k].tolist() for k in range(4) if k != free]
+        assert np.float64(g.Q_o).tobytes() == np.float64(qm._object_quality(others, p[free].tolist())).tobytes()
+        assert np.float64(g.Q_h).tobytes() == np.float64(qm._hand_manipulability(q, lo, hi)).tobytes()
+        assert g.Q == 0.99 * g.Q_o + 0.01 * g.Q_h
+        assert g == qm.grasp_quality(q, lo, hi, p, free, w1=0.99, w2=0.01)  # (3,) limits, public
+
+
+def test_grasp_quality_collinear_message():
+    p = np.array([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0], [0.02, 0.0, 0.0], [0.0, 0.03, 0.0]])
+    q = np.zeros((4, 3))
+    for check in (True, False):
+        with pytest.raises(ValueError, match=r"collinear or coincident \(2·area = 0.000e\+00 m², longest edge² = 4.000e-04 m²\)"):
+            qm.grasp_quality(q, -np.ones((4, 3)), np.ones((4, 3)), p, 3, check=check)
