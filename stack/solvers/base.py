@@ -35,6 +35,7 @@ import time
 
 import numpy as np
 
+from ..jit import kernel
 from .problems import BoxQP, LinearProgram, Solution
 
 #: Status strings a backend may report in :attr:`Solution.status`: ``"invalid"`` is
@@ -52,18 +53,57 @@ def _nonfinite(**arrays: np.ndarray) -> str:
     return "non-finite problem data: " + ", ".join(parts)
 
 
+@kernel("b1(f8[:], f8[:], f8, f8[:], f8[:])")
+def _usable_lp(c, a, b, lb, ub):  # pragma: no cover (compiled)
+    """Whether ``c, a, b, lb, ub`` are finite and ``ub ≥ lb`` (compiled, see :mod:`stack.jit`)."""
+    if not math.isfinite(b):
+        return False
+    for i in range(c.shape[0]):
+        if not (math.isfinite(c[i]) and math.isfinite(a[i]) and math.isfinite(lb[i])
+                and math.isfinite(ub[i]) and ub[i] >= lb[i]):
+            return False
+    return True
+
+
+@kernel("b1(f8[:, :], f8[:], f8[:], f8[:])")
+def _usable_qp(M, v, lb, ub):  # pragma: no cover (compiled)
+    """Whether ``M, v, lb`` are finite and ``ub ≥ lb`` (``ub`` may be +inf; NaN is not ≥)
+    (compiled, see :mod:`stack.jit`)."""
+    for i in range(M.shape[0]):
+        for j in range(M.shape[1]):
+            if not math.isfinite(M[i, j]):
+                return False
+    for i in range(v.shape[0]):
+        if not math.isfinite(v[i]):
+            return False
+    for i in range(lb.shape[0]):
+        if not (math.isfinite(lb[i]) and ub[i] >= lb[i]):
+            return False
+    return True
+
+
+@kernel("b1(f8[:])")
+def _all_finite(x):  # pragma: no cover (compiled)
+    """Whether every entry of ``x`` is finite (compiled, see :mod:`stack.jit`)."""
+    for i in range(x.shape[0]):
+        if not math.isfinite(x[i]):
+            return False
+    return True
+
+
 def check_lp(problem: LinearProgram) -> tuple[str, str] | None:
     """``None`` if the gait LP's data is usable, else ``(status, message)``: ``"invalid"``
     for NaN/Inf in ``c, a_eq, b_eq, lb, ub``, ``"infeasible"`` for ``ub < lb``.
 
-    One ``isfinite`` over the concatenated data (≈ 2 µs) on the hot path.
+    One compiled pass over the data (:func:`_usable_lp`) on the hot path; the message is
+    built only on failure.
     """
     c, a, lb, ub = problem.c, problem.a_eq, problem.lb, problem.ub
+    if _usable_lp(c, a, problem.b_eq, lb, ub):
+        return None
     if not (np.isfinite(np.concatenate((c, a, lb, ub))).all() and math.isfinite(problem.b_eq)):
         return "invalid", _nonfinite(c=c, a_eq=a, b_eq=[problem.b_eq], lb=lb, ub=ub)
-    if not (ub >= lb).all():
-        return "infeasible", f"contradictory bounds: ub < lb at {np.flatnonzero(ub < lb).tolist()}"
-    return None
+    return "infeasible", f"contradictory bounds: ub < lb at {np.flatnonzero(ub < lb).tolist()}"
 
 
 def check_qp(problem: BoxQP, least_squares: bool = False) -> tuple[str, str] | None:
@@ -72,11 +112,12 @@ def check_qp(problem: BoxQP, least_squares: bool = False) -> tuple[str, str] | N
     Checks the arrays the backend passes on: ``H, g`` (``least_squares=False``) or
     ``A, b`` (``True``: the NNLS backend), and ``lb`` (finite), ``ub`` (finite or
     ``+inf``, ``≥ lb``). ``"invalid"`` for NaN/Inf data, ``"infeasible"`` for ``ub < lb``.
-    Two reductions (≈ 3 µs) on the hot path; the message is built only on failure.
+    One compiled pass (:func:`_usable_qp`) on the hot path; the message is built only on
+    failure.
     """
     lb, ub = problem.lb, problem.ub
     m1, m2 = (problem.A, problem.b) if least_squares else (problem.H, problem.g)
-    if np.isfinite(np.concatenate((m1.ravel(), m2, lb))).all() and (ub >= lb).all():
+    if _usable_qp(m1, m2, lb, ub):
         return None
     names = ("A", "b") if least_squares else ("H", "g")
     if not np.isfinite(np.concatenate((m1.ravel(), m2, lb))).all() or np.isnan(ub).any():
@@ -126,7 +167,7 @@ class _Backend(abc.ABC):
         objective and violation; otherwise ``problem.objective(x)`` and
         ``problem.violation(x)``, computed when first read. A non-finite ``x`` is dropped;
         a ``"solved"`` one becomes status ``"error"``."""
-        if x is not None and not np.isfinite(x).all():
+        if x is not None and not _all_finite(x):
             x = None
             message = f"non-finite x from the library{': ' + message if message else ''}"
             if status == "solved":

@@ -22,7 +22,9 @@ class ProblemError(ValueError):
 
 
 def _vector(name: str, value, n: int | None = None, allow_inf: bool = False) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
+    """``value`` as a fresh float64 vector (an own, writable copy: the backends' compiled
+    checks take writable arrays), validated."""
+    arr = np.array(value, dtype=float)
     if arr.ndim != 1:
         raise ProblemError(f"{name} must be a 1-D array, got shape {arr.shape}")
     if n is not None and arr.shape[0] != n:
@@ -80,7 +82,8 @@ class LinearProgram:
     def trusted(cls, c: np.ndarray, a_eq: np.ndarray, b_eq: float, lb: np.ndarray,
                 ub: np.ndarray) -> LinearProgram:
         """The same problem without validation (per-tick path): the caller guarantees
-        finite float64 vectors of one length, ``ub ≥ lb`` and a finite float ``b_eq``."""
+        finite, writable float64 vectors of one length, ``ub ≥ lb`` and a finite float
+        ``b_eq``."""
         lp = object.__new__(cls)
         for name, value in (("c", c), ("a_eq", a_eq), ("b_eq", b_eq), ("lb", lb), ("ub", ub)):
             object.__setattr__(lp, name, value)
@@ -129,7 +132,7 @@ class BoxQP:
     g: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        A = np.asarray(self.A, dtype=float)
+        A = np.array(self.A, dtype=float)  # an own, writable copy (see _vector)
         if A.ndim != 2 or not np.isfinite(A).all():
             raise ProblemError(f"A must be a finite 2-D array, got shape {A.shape}")
         m, n = A.shape
@@ -148,7 +151,8 @@ class BoxQP:
     @classmethod
     def trusted(cls, A: np.ndarray, b: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> BoxQP:
         """The same problem without validation (per-tick path): the caller guarantees a
-        finite float64 ``A`` (m, n), finite ``b`` (m,) and ``lb`` (n,), ``ub ≥ lb`` (n,).
+        finite float64 ``A`` (m, n), finite ``b`` (m,) and ``lb`` (n,), ``ub ≥ lb`` (n,),
+        all writable.
         ``H`` and ``g`` are computed exactly as by the validating constructor."""
         qp = object.__new__(cls)
         for name, value in (("A", A), ("b", b), ("lb", lb), ("ub", ub)):
