@@ -14,6 +14,8 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from .jit import kernel
+
 #: The URDF of the hand (the one file both Pinocchio and MuJoCo load).
 DEFAULT_URDF = Path(__file__).resolve().parents[1] / "urdf" / "hand4" / "hand4.urdf"
 
@@ -83,6 +85,39 @@ class HandKinematics:
         return J
 
 
+@kernel("Tuple((f8[:, ::1], f8[:, :, ::1], f8[:, :, ::1], f8[:, :, ::1], f8[::1]))"
+        "(f8[:, :, ::1], f8[:, :], f8[:], i8[:, ::1])")
+def _tip_kernel(T, J, grav, cols):  # pragma: no cover (compiled)
+    """Fingertip quantities in hand order from Pinocchio's outputs (compiled, see
+    :mod:`stack.jit`): ``(positions (4, 3), rotations (4, 3, 3), J_v (4, 3, 3), J_ω
+    (4, 3, 3), N(q) (12,))`` from the tip placements ``T`` (4, 4, 4), the WORLD-frame joint
+    Jacobian ``J`` (6, 12) (spatial velocity at the world origin, Pinocchio columns) and
+    the gravity torque (Pinocchio order); ``cols`` (4, 3): Pinocchio's column of each
+    finger's joints. At the tip centre ``p`` (LOCAL_WORLD_ALIGNED): ``J_v = J_lin − p × J_ω``,
+    ``J_ω = J_ang``, over the finger's own columns (all of them support its tip)."""
+    pos = np.empty((4, 3))
+    rot = np.empty((4, 3, 3))
+    jv = np.empty((4, 3, 3))
+    jw = np.empty((4, 3, 3))
+    g = np.empty(12)
+    for k in range(4):
+        px, py, pz = T[k, 0, 3], T[k, 1, 3], T[k, 2, 3]
+        pos[k, 0], pos[k, 1], pos[k, 2] = px, py, pz
+        for i in range(3):
+            for j in range(3):
+                rot[k, i, j] = T[k, i, j]
+        for j in range(3):
+            c = cols[k, j]
+            wx, wy, wz = J[3, c], J[4, c], J[5, c]
+            jw[k, 0, j], jw[k, 1, j], jw[k, 2, j] = wx, wy, wz
+            # v_p = v_O + ω × p
+            jv[k, 0, j] = J[0, c] + (wy * pz - wz * py)
+            jv[k, 1, j] = J[1, c] + (wz * px - wx * pz)
+            jv[k, 2, j] = J[2, c] + (wx * py - wy * px)
+            g[3 * k + j] = grav[c]
+    return pos, rot, jv, jw, g
+
+
 class HandModel:
     """Pinocchio model of the hand with name-based joint mapping.
 
@@ -118,17 +153,11 @@ class HandModel:
         self.qdot_max = self.model.velocityLimit[self.pin_index].copy()
         self.effort_max = self.model.effortLimit[self.pin_index].copy()
         self._q_pin = np.zeros(12)
-        # per fingertip k: (k, frame id); buffers for the frame placements (4, 4, 4) and the
-        # frame Jacobians (4, 6, 12), and flat indices that pick the outputs from them
+        # per fingertip k: (k, frame id); a buffer for the frame placements (4, 4, 4); the
+        # Pinocchio columns of each finger's joints in hand order (4, 3)
         self._tips = tuple(enumerate(self.tip_frames))
-        kk = np.arange(N_FINGERS)[:, None, None]
-        ii = np.arange(3)[None, :, None]
-        cols = self.pin_index.reshape(N_FINGERS, 1, 3)
-        self._take_pos = (kk[:, :, 0] * 16 + np.arange(3)[None, :] * 4 + 3).copy()
-        self._take_rot = (kk * 16 + ii * 4 + np.arange(3)[None, None, :]).copy()
-        self._take_jv = (kk * 72 + ii * 12 + cols).copy()
-        self._take_jw = (kk * 72 + (ii + 3) * 12 + cols).copy()
-        self._lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        self._T = np.empty((N_FINGERS, 4, 4))
+        self._cols = np.ascontiguousarray(self.pin_index.reshape(N_FINGERS, 3), dtype=np.int64)
 
     def to_pinocchio(self, q: np.ndarray) -> np.ndarray:
         """Hand-order vector (12,) → Pinocchio order."""
@@ -154,20 +183,13 @@ class HandModel:
         qp[self.pin_index] = q
         pin.computeJointJacobians(m, d, qp)  # also runs forward kinematics
         pin.updateFramePlacements(m, d)
-        T = np.empty((4, 4, 4))  # placements, copied exactly from Pinocchio
-        J = np.empty((4, 6, 12))  # LOCAL_WORLD_ALIGNED frame Jacobians, Pinocchio columns
+        T = self._T  # placements, copied exactly from Pinocchio
         oMf = d.oMf
-        frame_jacobian = pin.getFrameJacobian
-        lwa = self._lwa
         for k, fid in self._tips:
             T[k] = oMf[fid].homogeneous
-            J[k] = frame_jacobian(m, d, fid, lwa)
-        pos = T.take(self._take_pos)
-        rot = T.take(self._take_rot)
-        jv = J.take(self._take_jv)
-        jw = J.take(self._take_jw)
-        grav = pin.computeGeneralizedGravity(m, d, qp).take(self.pin_index)
-        return HandKinematics(q.copy(), pos, rot, jv, jw, grav)
+        grav = pin.computeGeneralizedGravity(m, d, qp)
+        pos, rot, jv, jw, g = _tip_kernel(T, d.J, grav, self._cols)
+        return HandKinematics(q.copy(), pos, rot, jv, jw, g)
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """Joint-space mass matrix (12, 12) in hand order [kg·m²]."""

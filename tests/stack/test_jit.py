@@ -8,6 +8,8 @@
 - the grasp-quality kernels (eq. 1-3) equal the Python-float / numpy code of the public
   :func:`~stack.quality.object_quality` and :func:`~stack.quality.hand_manipulability`
   bit for bit (the breaking-finger selection is pinned in ``test_trusted_paths``);
+- the fingertip kernel gives Pinocchio's own LOCAL_WORLD_ALIGNED frame Jacobians,
+  placements and gravity bit for bit;
 - the public force-QP builder takes any array layout (Fortran order, read-only,
   lists) with the same result; the trusted call refuses non-contiguous arrays with a
   ``TypeError`` rather than computing on them.
@@ -21,11 +23,12 @@ import pytest
 from stack import controller as ctl
 from stack import forces as F
 from stack import jit
+from stack import model as model_mod
 from stack import quality as qm
 
 KERNELS = (F._force_qp_kernel, F._rotation_error_kernel, ctl._contact_kernel, ctl._tracking_kernel,
            qm._grasp_quality_kernel, qm._object_quality_kernel, qm._hand_manipulability_kernel,
-           qm._select_kernel)
+           qm._select_kernel, model_mod._tip_kernel)
 SEED = 20261218
 #: Tolerance of kernel vs numpy: ulps of the largest entry (sum order of 3 terms).
 ULPS = 4
@@ -244,3 +247,24 @@ def test_grasp_quality_collinear_message():
     for check in (True, False):
         with pytest.raises(ValueError, match=r"collinear or coincident \(2·area = 0.000e\+00 m², longest edge² = 4.000e-04 m²\)"):
             qm.grasp_quality(q, -np.ones((4, 3)), np.ones((4, 3)), p, 3, check=check)
+
+
+def test_tip_kernel_is_pinocchio_bit_for_bit():
+    import pinocchio as pin
+
+    hm = model_mod.HandModel()
+    rng = np.random.default_rng(SEED + 5)
+    for _ in range(100):
+        q = rng.uniform(hm.q_min, hm.q_max)
+        kin = hm.kinematics(q)
+        qp = hm.to_pinocchio(q)
+        pin.computeJointJacobians(hm.model, hm.data, qp)
+        pin.updateFramePlacements(hm.model, hm.data)
+        for k, fid in enumerate(hm.tip_frames):
+            J = pin.getFrameJacobian(hm.model, hm.data, fid, pin.LOCAL_WORLD_ALIGNED)
+            cols = hm.pin_index[3 * k:3 * k + 3]
+            np.testing.assert_array_equal(kin.tip_jacobians[k], J[:3, cols])
+            np.testing.assert_array_equal(kin.tip_angular_jacobians[k], J[3:, cols])
+            np.testing.assert_array_equal(kin.tip_positions[k], hm.data.oMf[fid].translation)
+            np.testing.assert_array_equal(kin.tip_rotations[k], hm.data.oMf[fid].rotation)
+        np.testing.assert_array_equal(kin.gravity, pin.computeGeneralizedGravity(hm.model, hm.data, qp)[hm.pin_index])
