@@ -720,7 +720,7 @@ class DualStageController:
         cfg = self.config
         q = self._obs_v[:12].reshape(4, 3)  # contiguous float64 views (the kernels' layout)
         qdot = self._obs_v[12:24].reshape(4, 3)
-        kin = self.model.kinematics(obs.q)
+        kin = self.model.kinematics(self._obs_v[:12], check=False)  # finite: _observation_vector
         c = self._contacts(obs, kin)
         broken = None
         if not np.isfinite(c.jacobians).all():  # a model fault: that finger cannot be used

@@ -561,21 +561,96 @@ def quality_rate_coefficients(p_static, p_free, J_free, q_k, q_min_k, q_max_k,
         w1, w2: Weights of eq. (3).
         check: ``False``: trusted call, no validation (see the module doc):
             ``p_static`` (3, 3), ``p_free`` (3,), ``J_free`` (3, 3), ``q_k``, ``q_min_k``,
-            ``q_max_k`` (3,) finite float arrays with ``q_max_k > q_min_k``, ``q_thres_k``
-            ``None`` or a valid float array (3,), ``w1``, ``w2`` floats > 0. Collinear
+            ``q_max_k`` (3,) finite float64 arrays, C-contiguous (the compiled kernel's
+            signature, :mod:`stack.jit`), with ``q_max_k > q_min_k``, ``q_thres_k``
+            ``None`` or a valid float64 array (3,), ``w1``, ``w2`` floats > 0. Collinear
             static contacts still raise.
     """
     if check:
-        J_free = _array("J_free", J_free, (3, 3))
-        q_k = _array("q_k", q_k, (N_JOINTS,))
-        q_min_k, q_max_k = _limits(q_min_k, q_max_k, q_k.shape)
+        J_free = np.array(_array("J_free", J_free, (3, 3)), order="C")  # the kernel's layout
+        q_k = np.array(_array("q_k", q_k, (N_JOINTS,)))
+        q_min_k, q_max_k = (np.array(x) for x in _limits(q_min_k, q_max_k, q_k.shape))
         w1, w2 = _weights(w1, w2)
-        grad_o = object_quality_gradient(p_static, p_free)
-        thres = _thresholds(q_thres_k, q_min_k, q_max_k, q_k.shape)
+        object_quality_gradient(p_static, p_free)  # validates them, collinear raises: in this order
+        p_static = np.array(p_static, dtype=float, order="C")
+        p_free = np.array(p_free, dtype=float)
+        thres = np.array(_thresholds(q_thres_k, q_min_k, q_max_k, q_k.shape), dtype=float)
     else:
-        grad_o = np.array(_object_quality_gradient(p_static.tolist(), p_free.tolist()))
         thres = Q_THRES_FRACTION * (q_max_k - q_min_k) if q_thres_k is None else q_thres_k
-    return _rate_coefficients(grad_o, J_free, q_k, q_min_k, q_max_k, thres, w1, w2)
+    coef, a2, longest2 = _rate_kernel(p_static, p_free, J_free, q_k, q_min_k, q_max_k, thres, w1, w2)
+    if a2 != a2:  # NaN: collinear static contacts
+        _raise_collinear(coef[1], longest2)
+    return coef
+
+
+@kernel("Tuple((f8[::1], f8, f8))(f8[:, ::1], f8[::1], f8[:, ::1], f8[::1], f8[::1], f8[::1], f8[::1],"
+        " f8, f8)")
+def _rate_kernel(ps, pf, J, q, lo, hi, thres, w1, w2):  # pragma: no cover (compiled)
+    """Eq. (7) (compiled, see :mod:`stack.jit`): ``(c, 2·area, longest edge²)``; for
+    collinear static contacts the area is returned as NaN and ``c[1]`` holds it.
+
+    ``∇Q_o`` as :func:`_object_quality_gradient` (the same operations), then ``c = w1
+    J_freeᵀ ∇Q_o + w2 c_w (q̄ − q) / (q_max − q_min)²`` with the weights ``c_w`` of
+    :func:`joint_limit_weights` (1 inside the thresholds; the product ``J_freeᵀ ∇Q_o`` summed
+    in index order)."""
+    coef = np.empty(3)
+    p1x, p1y, p1z = ps[0, 0], ps[0, 1], ps[0, 2]
+    ux, uy, uz = ps[1, 0] - p1x, ps[1, 1] - p1y, ps[1, 2] - p1z
+    wx, wy, wz = ps[2, 0] - p1x, ps[2, 1] - p1y, ps[2, 2] - p1z
+    rx, ry, rz = pf[0] - p1x, pf[1] - p1y, pf[2] - p1z
+    nx, ny, nz = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
+    a2 = math.sqrt(nx * nx + ny * ny + nz * nz)
+    uu = ux * ux + uy * uy + uz * uz
+    ww = wx * wx + wy * wy + wz * wz
+    vv = (wx - ux) ** 2 + (wy - uy) ** 2 + (wz - uz) ** 2
+    longest2 = max(uu, ww, vv)
+    if not a2 > _DEGENERATE_REL_TOL * longest2:
+        coef[0], coef[1], coef[2] = math.nan, a2, math.nan
+        return coef, math.nan, longest2
+    lu = math.sqrt(uu)
+    w1p = (wx * ux + wy * uy + wz * uz) / lu
+    w2p = a2 / lu
+    x1 = (rx * ux + ry * uy + rz * uz) / lu
+    cx, cy, cz = uy * rz - uz * ry, uz * rx - ux * rz, ux * ry - uy * rx
+    x2 = (nx * cx + ny * cy + nz * cz) / (a2 * lu)
+    d0 = lu * x2
+    d1 = (w1p - lu) * x2 - w2p * (x1 - lu)
+    d2 = -w1p * (x2 - w2p) + w2p * (x1 - w1p)
+    g1 = 0.0
+    g2 = 0.0
+    if d0 < 0.0:  # edge (lu, 0)
+        g1 += 0.0
+        g2 -= lu
+    if d1 < 0.0:  # edge (w1 − lu, w2)
+        g1 += w2p
+        g2 -= w1p - lu
+    if d2 < 0.0:  # edge (−w1, −w2)
+        g1 += -w2p
+        g2 -= -w1p
+    e1x, e1y, e1z = ux / lu, uy / lu, uz / lu
+    al = a2 * lu
+    e2x, e2y, e2z = (ny * uz - nz * uy) / al, (nz * ux - nx * uz) / al, (nx * uy - ny * ux) / al
+    gx, gy, gz = g1 * e1x + g2 * e2x, g1 * e1y + g2 * e2y, g1 * e1z + g2 * e2z
+    inside = True
+    for i in range(3):
+        dev = q[i] - 0.5 * (lo[i] + hi[i])
+        if dev < -thres[i] or dev > thres[i]:
+            inside = False
+    for i in range(3):
+        mid = 0.5 * (lo[i] + hi[i])
+        rng = hi[i] - lo[i]
+        cw = 1.0
+        if not inside:
+            dev = q[i] - mid
+            floor = _LIMIT_DISTANCE_FLOOR * rng
+            num = 0.5 * rng - thres[i]
+            if dev < -thres[i]:
+                cw = math.log(num / max(q[i] - lo[i], floor)) + 1.0
+            elif dev > thres[i]:
+                cw = math.log(num / max(hi[i] - q[i], floor)) + 1.0
+        jg = J[0, i] * gx + J[1, i] * gy + J[2, i] * gz
+        coef[i] = w1 * jg + w2 * cw * (mid - q[i]) / (rng * rng)
+    return coef, a2, longest2
 
 
 def _rate_coefficients(grad_o: np.ndarray, J_free: np.ndarray, q: np.ndarray, lo: np.ndarray,

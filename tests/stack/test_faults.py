@@ -243,8 +243,8 @@ def _nan_jacobian(loop: Loop, finger: int, t0: float, t1: float):
     model = loop.ctrl.model
     kin = model.kinematics
 
-    def broken(q):
-        k = kin(q)
+    def broken(q, **kw):
+        k = kin(q, **kw)
         J = k.tip_jacobians.copy()
         J[finger] = np.nan
         return dataclasses.replace(k, tip_jacobians=J)

@@ -7,7 +7,8 @@
   with errors up to π) up to the order of 3-term sums;
 - the grasp-quality kernels (eq. 1-3) equal the Python-float / numpy code of the public
   :func:`~stack.quality.object_quality` and :func:`~stack.quality.hand_manipulability`
-  bit for bit (the breaking-finger selection is pinned in ``test_trusted_paths``);
+  bit for bit (the breaking-finger selection and the rate coefficients of eq. 7 are
+  pinned in ``test_trusted_paths``);
 - the fingertip kernel gives Pinocchio's own LOCAL_WORLD_ALIGNED frame Jacobians,
   placements and gravity bit for bit;
 - the public force-QP builder takes any array layout (Fortran order, read-only,
@@ -28,7 +29,7 @@ from stack import quality as qm
 
 KERNELS = (F._force_qp_kernel, F._rotation_error_kernel, ctl._contact_kernel, ctl._tracking_kernel,
            qm._grasp_quality_kernel, qm._object_quality_kernel, qm._hand_manipulability_kernel,
-           qm._select_kernel, model_mod._tip_kernel)
+           qm._select_kernel, qm._rate_kernel, model_mod._tip_kernel)
 SEED = 20261218
 #: Tolerance of kernel vs numpy: ulps of the largest entry (sum order of 3 terms).
 ULPS = 4
