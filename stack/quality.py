@@ -33,6 +33,12 @@ argument validation for a caller that knows its data is well formed (finite floa
 of the documented shapes, valid joint limits and weights; each docstring lists them).
 The result is the same bit for bit (one implementation behind both). Collinear static
 contacts still raise: that is part of eq. (2), not validation.
+
+Compiled kernels. Those three run as Numba kernels (:mod:`stack.jit`) with the same
+floating-point operations, in the same order, as the Python-float and numpy code of the
+public single-purpose functions (:func:`object_quality`, :func:`hand_manipulability`,
+:func:`object_quality_gradient`, ...), which stay the readable reference; the trusted
+calls therefore take C-contiguous float64 arrays (their docstrings say which).
 """
 
 from __future__ import annotations
