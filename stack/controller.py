@@ -322,8 +322,11 @@ def _observation_vector(obs: Observation) -> np.ndarray | None:
     return v if math.isfinite(obs.t) and np.isfinite(v).all() else None
 
 
+#: Offsets of :func:`_observation_vector`'s fields (the kernels read them as constants).
+_OBS_FORCE, _OBS_LOCATION, _OBS_POS, _OBS_QUAT, _OBS_LINVEL, _OBS_ANGVEL = 24, 28, 40, 43, 47, 50
 #: Slices of :func:`_observation_vector`'s fields.
-_OBS_SLICES = {"force": slice(24, 28), "location": slice(28, 40), "object_pos": slice(40, 43)}
+_OBS_SLICES = {"force": slice(_OBS_FORCE, _OBS_LOCATION), "location": slice(_OBS_LOCATION, _OBS_POS),
+               "object_pos": slice(_OBS_POS, _OBS_QUAT)}
 
 
 @kernel("Tuple((f8[:, ::1], f8[::1], f8[::1], b1[::1], b1))"
@@ -345,7 +348,7 @@ def _tracking_kernel(v, tip_pos, normals, q, in_contact, t, reacquire_after, anc
     e = np.empty(6)
     e_dot = np.empty(6)
     far = np.zeros(4, np.bool_)
-    qw, qx, qy, qz = v[43], v[44], v[45], v[46]
+    qw, qx, qy, qz = v[_OBS_QUAT], v[_OBS_QUAT + 1], v[_OBS_QUAT + 2], v[_OBS_QUAT + 3]
     nq = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
     if not nq > 0.0:
         return R, e, e_dot, far, False
@@ -355,7 +358,7 @@ def _tracking_kernel(v, tip_pos, normals, q, in_contact, t, reacquire_after, anc
     R[2, 0], R[2, 1], R[2, 2] = 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)
     for k in range(4):
         if in_contact[k]:
-            d0, d1, d2 = tip_pos[k, 0] - v[40], tip_pos[k, 1] - v[41], tip_pos[k, 2] - v[42]
+            d0, d1, d2 = tip_pos[k, 0] - v[_OBS_POS], tip_pos[k, 1] - v[_OBS_POS + 1], tip_pos[k, 2] - v[_OBS_POS + 2]
             for j in range(3):
                 anchor[k, j] = d0 * R[0, j] + d1 * R[1, j] + d2 * R[2, j]
                 anchor_n[k, j] = normals[k, 0] * R[0, j] + normals[k, 1] * R[1, j] + normals[k, 2] * R[2, j]
@@ -366,10 +369,10 @@ def _tracking_kernel(v, tip_pos, normals, q, in_contact, t, reacquire_after, anc
         far[k] = t - off_since[k] >= reacquire_after - 1e-9  # NaN (in contact): False
     rot = forces._rotation_error_kernel(R, des_rot)
     for i in range(3):
-        e[i] = v[40 + i] - des_pos[i]
+        e[i] = v[_OBS_POS + i] - des_pos[i]
         e[3 + i] = rot[i]
-        e_dot[i] = v[47 + i] - des_vel[i]
-        e_dot[3 + i] = v[50 + i] - des_angvel[i]
+        e_dot[i] = v[_OBS_LINVEL + i] - des_vel[i]
+        e_dot[3 + i] = v[_OBS_ANGVEL + i] - des_angvel[i]
     return R, e, e_dot, far, True
 
 
@@ -670,8 +673,8 @@ class DualStageController:
 
         Never raises on bad data and never returns a non-finite torque (see the module
         doc, "Faults")."""
+        c_start = time.thread_time()  # outside the wall-clock window: a syscall, ≈ 2 µs here
         t_start = time.perf_counter()
-        c_start = time.thread_time()
         self._obs_v = _observation_vector(obs)
         if self._obs_v is None:
             self.counters["nonfinite_obs"] += 1

@@ -505,12 +505,9 @@ class ImpedanceController:
             e = _array("e", e, (6,))
             e_dot = _array("e_dot", e_dot, (6,))
             dt = _scalar("dt", dt)
-        self._integral += e * dt
-        lim = self.integral_limit
-        np.minimum(np.maximum(self._integral, -lim, out=self._integral), lim,
-                   out=self._integral)  # == np.clip(∫, −lim, lim)
+            e, e_dot = np.array(e), np.array(e_dot)  # own writable copies (the kernel's)
         g = self.gains
-        return g.B * e_dot + g.K * e + g.I * self._integral
+        return _impedance_kernel(e, e_dot, dt, self._integral, self.integral_limit, g.K, g.B, g.I)
 
     def desired_wrench(
         self, e, e_dot, dt: float, mass_estimate: float, accel_des, gravity=GRAVITY, *,
@@ -558,6 +555,21 @@ class ImpedanceController:
         (a0, a1, a2), (g0, g1, g2) = a, grav
         W[:3] += (m * (a0 - g0), m * (a1 - g1), m * (a2 - g2))
         return W
+
+
+@kernel("f8[::1](f8[::1], f8[::1], f8, f8[::1], f8[::1], f8[::1], f8[::1], f8[::1])")
+def _impedance_kernel(e, e_dot, dt, integral, lim, K, B, I):  # noqa: E741  # pragma: no cover
+    """Eq. (11) (compiled, see :mod:`stack.jit`): ``∫ ← clip(∫ + e·dt, −lim, lim)`` in
+    place, then ``F_imp = B ė + K e + I ∫`` (6,), elementwise: the same operations as the
+    numpy expressions of :meth:`ImpedanceController.wrench`."""
+    out = np.empty(6)
+    for i in range(6):
+        x = integral[i] + e[i] * dt
+        x = max(x, -lim[i])  # finite data: np.maximum / np.minimum
+        x = min(x, lim[i])
+        integral[i] = x
+        out[i] = B[i] * e_dot[i] + K[i] * e[i] + I[i] * x
+    return out
 
 
 # ----------------------------------------------------------------------------------------

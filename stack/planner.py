@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from stack.jit import kernel
 from stack.solvers.problems import LinearProgram
 
 __all__ = [
@@ -219,8 +220,9 @@ def velocity_force_torque(qdot_des, qdot_act, J, n, f_des, f_act, Kv, Kf, *,
         Kf: Force gain, shape (3, 3), dimensionless — it maps the joint torque ``Jᵀ F``
             [N·m] to a torque [N·m] (paper: diag(1, 1, 1)).
         check: ``False``: trusted call, no validation (see the module doc): the arrays
-            finite float64 of the shapes above, ``f_des``, ``f_act`` finite floats. A zero
-            ``n`` still raises.
+            finite, writable float64 of the shapes above (the compiled kernel's signature,
+            :mod:`stack.jit`), ``f_des``, ``f_act`` finite floats. A zero ``n`` still
+            raises.
     """
     if check:
         qdot_des = _array("qdot_des", qdot_des, (_N,))
@@ -231,13 +233,34 @@ def velocity_force_torque(qdot_des, qdot_act, J, n, f_des, f_act, Kv, Kf, *,
         Kf = _array("Kf", Kf, (_N, _N))
         f_des = _scalar("f_des", f_des)
         f_act = _scalar("f_act", f_act)
+        # own writable copies (the kernel's signature)
+        qdot_des, qdot_act, J, n, Kv, Kf = (np.array(x) for x in (qdot_des, qdot_act, J, n, Kv, Kf))
     else:
         f_des, f_act = float(f_des), float(f_act)
-    norm = math.sqrt(n.dot(n))  # == np.linalg.norm(n)
-    if not norm > 0.0:
+    tau = _velocity_force_kernel(qdot_des, qdot_act, J, n, f_des, f_act, Kv, Kf)
+    if tau[0] != tau[0] and not math.sqrt(n.dot(n)) > 0.0:
         raise ValueError("n must be a non-zero surface normal")
-    press = -(n / norm) * (f_des - f_act)  # force on the object [N]
-    return Kv @ (qdot_des - qdot_act) + Kf @ (J.T @ press)
+    return tau
+
+
+@kernel("f8[::1](f8[:], f8[:], f8[:, :], f8[:], f8, f8, f8[:, :], f8[:, :])")
+def _velocity_force_kernel(qdot_des, qdot_act, J, n, f_des, f_act, Kv, Kf):  # pragma: no cover
+    """Eq. (9) (compiled, see :mod:`stack.jit`): ``K_v (q̇_des − q̇_act) + K_f Jᵀ (−n̂)(f_des −
+    f_act)`` with ``n̂ = n/‖n‖`` (the products summed in index order); NaN for a zero ``n``."""
+    tau = np.empty(3)
+    norm = math.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
+    if not norm > 0.0:
+        tau[:] = math.nan
+        return tau
+    df = f_des - f_act
+    p0, p1, p2 = -(n[0] / norm) * df, -(n[1] / norm) * df, -(n[2] / norm) * df  # force on the object [N]
+    d0, d1, d2 = qdot_des[0] - qdot_act[0], qdot_des[1] - qdot_act[1], qdot_des[2] - qdot_act[2]
+    j0 = J[0, 0] * p0 + J[1, 0] * p1 + J[2, 0] * p2  # Jᵀ press
+    j1 = J[0, 1] * p0 + J[1, 1] * p1 + J[2, 1] * p2
+    j2 = J[0, 2] * p0 + J[1, 2] * p1 + J[2, 2] * p2
+    for i in range(3):
+        tau[i] = (Kv[i, 0] * d0 + Kv[i, 1] * d1 + Kv[i, 2] * d2) + (Kf[i, 0] * j0 + Kf[i, 1] * j1 + Kf[i, 2] * j2)
+    return tau
 
 
 def should_terminate(qdot_rate, delta) -> bool:

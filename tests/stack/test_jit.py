@@ -18,18 +18,22 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from stack import controller as ctl
 from stack import forces as F
+from stack import planner as pl
 from stack import jit
 from stack import model as model_mod
 from stack import quality as qm
 
 KERNELS = (F._force_qp_kernel, F._rotation_error_kernel, ctl._contact_kernel, ctl._tracking_kernel,
            qm._grasp_quality_kernel, qm._object_quality_kernel, qm._hand_manipulability_kernel,
-           qm._select_kernel, qm._rate_kernel, model_mod._tip_kernel)
+           qm._select_kernel, qm._rate_kernel, model_mod._tip_kernel, pl._velocity_force_kernel,
+           F._impedance_kernel)
 SEED = 20261218
 #: Tolerance of kernel vs numpy: ulps of the largest entry (sum order of 3 terms).
 ULPS = 4
@@ -269,3 +273,58 @@ def test_tip_kernel_is_pinocchio_bit_for_bit():
             np.testing.assert_array_equal(kin.tip_positions[k], hm.data.oMf[fid].translation)
             np.testing.assert_array_equal(kin.tip_rotations[k], hm.data.oMf[fid].rotation)
         np.testing.assert_array_equal(kin.gravity, pin.computeGeneralizedGravity(hm.model, hm.data, qp)[hm.pin_index])
+
+
+def test_observation_vector_layout():
+    """The offsets the kernels read are where _observation_vector puts each field."""
+    from stack.messages import Observation, Tactile
+
+    rng = np.random.default_rng(SEED + 6)
+    obs = Observation(tick=1, t=0.5, q=rng.normal(size=12), qdot=rng.normal(size=12), tau=np.zeros(12),
+                      tactile=Tactile(in_contact=np.ones(4, bool), normal_force=rng.random(4),
+                                      location=rng.normal(size=(4, 3))),
+                      object_pos=rng.normal(size=3), object_quat=rng.normal(size=4),
+                      object_linvel=rng.normal(size=3), object_angvel=rng.normal(size=3))
+    v = ctl._observation_vector(obs)
+    assert v.shape == (53,) and v.dtype == np.float64 and v.flags.c_contiguous and v.flags.writeable
+    np.testing.assert_array_equal(v[:12], obs.q)
+    np.testing.assert_array_equal(v[12:24], obs.qdot)
+    np.testing.assert_array_equal(v[ctl._OBS_SLICES["force"]], obs.tactile.normal_force)
+    np.testing.assert_array_equal(v[ctl._OBS_SLICES["location"]].reshape(4, 3), obs.tactile.location)
+    np.testing.assert_array_equal(v[ctl._OBS_SLICES["object_pos"]], obs.object_pos)
+    np.testing.assert_array_equal(v[ctl._OBS_QUAT:ctl._OBS_QUAT + 4], obs.object_quat)
+    np.testing.assert_array_equal(v[ctl._OBS_LINVEL:ctl._OBS_LINVEL + 3], obs.object_linvel)
+    np.testing.assert_array_equal(v[ctl._OBS_ANGVEL:ctl._OBS_ANGVEL + 3], obs.object_angvel)
+    bad = dataclasses.replace(obs, object_linvel=np.array([0.0, np.nan, 0.0]))
+    assert ctl._observation_vector(bad) is None
+
+
+def test_velocity_force_kernel_equals_the_numpy_formulation():
+    rng = np.random.default_rng(SEED + 7)
+    for _ in range(300):
+        qd, qa, n = rng.normal(size=3), rng.normal(size=3), rng.normal(size=3)
+        J, Kv, Kf = rng.normal(size=(3, 3)), np.diag(rng.random(3)), rng.normal(size=(3, 3))
+        fd, fa = rng.random(), rng.random()
+        ref = Kv @ (qd - qa) + Kf @ (J.T @ (-(n / np.linalg.norm(n)) * (fd - fa)))
+        for got in (pl.velocity_force_torque(qd, qa, J, n, fd, fa, Kv, Kf),
+                    pl.velocity_force_torque(qd, qa, J.T.copy().T, n, fd, fa, Kv, Kf, check=False)):
+            np.testing.assert_allclose(got, ref, rtol=0.0, atol=ULPS * np.finfo(float).eps * np.abs(ref).max() * 4)
+    with pytest.raises(ValueError, match="non-zero surface normal"):
+        pl.velocity_force_torque(qd, qa, J, np.zeros(3), fd, fa, Kv, Kf, check=False)
+
+
+def test_impedance_kernel_is_the_numpy_expression_bit_for_bit():
+    """Eq. (11) with the integral clamp: the same elementwise operations as before."""
+    rng = np.random.default_rng(SEED + 8)
+    gains = F.ImpedanceGains(K=rng.random(6) * 50, B=rng.random(6) * 5, I=rng.random(6) * 50)
+    lim = np.where(rng.random(6) < 0.5, np.inf, rng.random(6) * 0.01)
+    ctl_k = F.ImpedanceController(gains, integral_limit=lim)
+    integral = np.zeros(6)
+    for _ in range(500):
+        e, e_dot, dt = rng.normal(size=6) * 0.01, rng.normal(size=6) * 0.1, 0.002
+        got = ctl_k.wrench(e, e_dot, dt, check=False)
+        integral += e * dt
+        np.minimum(np.maximum(integral, -lim, out=integral), lim, out=integral)
+        ref = gains.B * e_dot + gains.K * e + gains.I * integral
+        assert got.tobytes() == ref.tobytes()
+        assert ctl_k.integral.tobytes() == integral.tobytes()
