@@ -129,7 +129,8 @@ def build_gait_lp(c, a, qdot_prev, qdot_min, qdot_max, sigma, *, check: bool = T
             satisfy ``q̇_min ≤ 0 ≤ q̇_max``.
         sigma: Rate limit σ of (8d), scalar ``≥ 0`` [rad/s] (joint acceleration ≤ σ/T_s).
         check: ``False``: trusted call, no validation (see the module doc): ``c``, ``a``,
-            ``qdot_prev`` finite float arrays (3,), ``qdot_min``, ``qdot_max`` floats with
+            ``qdot_prev`` finite, C-contiguous, writable float64 arrays (3,) (the compiled
+            kernel's signature, :mod:`stack.jit`), ``qdot_min``, ``qdot_max`` floats with
             ``q̇_min ≤ 0 ≤ q̇_max``, ``sigma`` a float ``≥ 0``.
 
     Raises:
@@ -148,51 +149,71 @@ def build_gait_lp(c, a, qdot_prev, qdot_min, qdot_max, sigma, *, check: bool = T
             raise ValueError(
                 f"velocity bounds must satisfy qdot_min <= 0 <= qdot_max, got {vmin}, {vmax}"
             )
+        c, a, qdot_prev = np.array(c), np.array(a), np.array(qdot_prev)  # the kernel's (copies)
     else:
         vmin = np.full(_N, qdot_min, dtype=float)
         vmax = np.full(_N, qdot_max, dtype=float)
-    cost = -c
     make = LinearProgram if check else LinearProgram.trusted
-
-    lb = np.maximum(vmin, qdot_prev - sigma)
-    ub = np.minimum(vmax, qdot_prev + sigma)
-    al, ll, ul = a.tolist(), lb.tolist(), ub.tolist()
-    if all(x <= y for x, y in zip(ll, ul)) and _meets_plane(al, ll, ul):
-        return GaitLP(make(cost, a, 0.0, lb, ub), repaired=False)
-
-    # Stage 1: σ-box around the projection of q̇_prev onto the tangent plane.
-    x0 = qdot_prev
-    aa = float(a @ a)
-    if aa > 0.0:
-        scale = float(np.max(np.abs(a)))  # normalise: a·a may underflow for tiny a
-        an = a / scale
-        x0 = qdot_prev - an * (float(an @ qdot_prev) / float(an @ an))
-    x0 = np.clip(x0, vmin, vmax)
-    lb = np.maximum(vmin, x0 - sigma)
-    ub = np.minimum(vmax, x0 + sigma)
-    if _meets_plane(al, lb.tolist(), ub.tolist()):
-        return GaitLP(make(cost, a, 0.0, lb, ub), repaired=True,
-                      repair_stage=REPAIR_RECENTRED)
-
-    # Stage 2: the velocity bounds alone (contain 0, which is on the plane).
-    return GaitLP(make(cost, a, 0.0, vmin.copy(), vmax.copy()), repaired=True,
-                  repair_stage=REPAIR_VELOCITY_BOX)
+    cost, lb, ub, stage = _gait_lp_kernel(c, a, qdot_prev, vmin, vmax, sigma)
+    return GaitLP(make(cost, a, 0.0, lb, ub), repaired=stage != REPAIR_NONE, repair_stage=stage)
 
 
-def _meets_plane(a: list, lb: list, ub: list) -> bool:
+@kernel("b1(f8[::1], f8[::1], f8[::1])")
+def _meets_plane_kernel(a, lb, ub):  # pragma: no cover (compiled)
     """Whether ``{aᵀx = 0}`` meets the box ``[lb, ub]`` (interval arithmetic, as
-    :meth:`LinearProgram.is_feasible`), on Python floats: the same products and
-    left-to-right sums as numpy's ``a * lb`` and ``np.minimum(a * lb, a * ub).sum()``.
-    Where the min/max of ±0 is ambiguous only the sign of a zero sum can differ, which
-    the test ``lo ≤ 0 ≤ hi`` does not see."""
-    lo = hi = 0.0
-    for ai, li, ui in zip(a, lb, ub):
-        x, y = ai * li, ai * ui
+    :meth:`LinearProgram.is_feasible`, compiled): the same products and left-to-right sums
+    as numpy's ``a * lb`` and ``np.minimum(a * lb, a * ub).sum()``. Where the min/max of ±0
+    is ambiguous only the sign of a zero sum can differ, which the test ``lo ≤ 0 ≤ hi``
+    does not see."""
+    lo = 0.0
+    hi = 0.0
+    for i in range(a.shape[0]):
+        x, y = a[i] * lb[i], a[i] * ub[i]
         if y < x:
             x, y = y, x
         lo += x
         hi += y
     return lo <= 0.0 <= hi
+
+
+@kernel("Tuple((f8[::1], f8[::1], f8[::1], i8))(f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8)")
+def _gait_lp_kernel(c, a, qdot_prev, vmin, vmax, sigma):  # pragma: no cover (compiled)
+    """The data of :func:`build_gait_lp` (compiled, see :mod:`stack.jit`): ``(−c, lb, ub,
+    repair stage)``: the box of (8b) ∩ (8d), else the σ-box re-centred on the clipped
+    projection of ``q̇_prev`` onto ``aᵀx = 0``, else (8b) alone (:func:`_meets_plane_kernel`
+    decides; the same operations as the former code, the dot products summed in index
+    order)."""
+    cost = np.empty(3)
+    lb = np.empty(3)
+    ub = np.empty(3)
+    ordered = True
+    for i in range(3):
+        cost[i] = -c[i]
+        lb[i] = max(vmin[i], qdot_prev[i] - sigma)
+        ub[i] = min(vmax[i], qdot_prev[i] + sigma)
+        if not lb[i] <= ub[i]:
+            ordered = False
+    if ordered and _meets_plane_kernel(a, lb, ub):
+        return cost, lb, ub, REPAIR_NONE
+    # stage 1: the σ-box around the projection of q̇_prev onto the tangent plane
+    x0 = qdot_prev.copy()
+    if a[0] * a[0] + a[1] * a[1] + a[2] * a[2] > 0.0:
+        scale = max(abs(a[0]), abs(a[1]), abs(a[2]))  # normalise: a·a may underflow for tiny a
+        an = a / scale
+        t = (an[0] * qdot_prev[0] + an[1] * qdot_prev[1] + an[2] * qdot_prev[2]) / (
+            an[0] * an[0] + an[1] * an[1] + an[2] * an[2])
+        for i in range(3):
+            x0[i] = qdot_prev[i] - an[i] * t
+    for i in range(3):
+        x = min(max(x0[i], vmin[i]), vmax[i])  # np.clip
+        lb[i] = max(vmin[i], x - sigma)
+        ub[i] = min(vmax[i], x + sigma)
+    if _meets_plane_kernel(a, lb, ub):
+        return cost, lb, ub, REPAIR_RECENTRED
+    # stage 2: the velocity bounds alone (contain 0, which is on the plane)
+    for i in range(3):
+        lb[i], ub[i] = vmin[i], vmax[i]
+    return cost, lb, ub, REPAIR_VELOCITY_BOX
 
 
 def velocity_force_torque(qdot_des, qdot_act, J, n, f_des, f_act, Kv, Kf, *,

@@ -33,7 +33,7 @@ from stack import quality as qm
 KERNELS = (F._force_qp_kernel, F._rotation_error_kernel, ctl._contact_kernel, ctl._tracking_kernel,
            qm._grasp_quality_kernel, qm._object_quality_kernel, qm._hand_manipulability_kernel,
            qm._select_kernel, qm._rate_kernel, model_mod._tip_kernel, pl._velocity_force_kernel,
-           F._impedance_kernel)
+           F._impedance_kernel, pl._gait_lp_kernel, pl._meets_plane_kernel)
 SEED = 20261218
 #: Tolerance of kernel vs numpy: ulps of the largest entry (sum order of 3 terms).
 ULPS = 4
