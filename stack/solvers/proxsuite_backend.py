@@ -68,11 +68,13 @@ default ``1e20``, far above any force in N) before they are passed.
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
 from proxsuite import proxqp
 
+from ..jit import kernel
 from .base import LPSolver, QPSolver, check_lp, check_qp
 from .problems import BoxQP, LinearProgram, Solution
 
@@ -97,9 +99,33 @@ def _box_complementarity(
     lower bound. A multiplier on a bound that x is far from is a wrong active set; the
     distance is capped at 1 (units of x) so that infinite bounds stay finite.
     """
-    up = np.maximum(z, 0.0) * np.minimum(ub - x, 1.0)
-    lo = np.maximum(-z, 0.0) * np.minimum(x - lb, 1.0)
-    return float(max(up.max(initial=0.0), lo.max(initial=0.0)))
+    return _box_complementarity_kernel(x, z, lb, ub)
+
+
+@kernel("f8(f8[:], f8[:], f8[:], f8[:])")
+def _box_complementarity_kernel(x, z, lb, ub):  # pragma: no cover (compiled)
+    """:func:`_box_complementarity` (compiled, see :mod:`stack.jit`): per variable
+    ``max(z, 0) · min(ub − x, 1)`` and ``max(−z, 0) · min(x − lb, 1)``, the largest of all
+    and 0 (NaN propagates, as numpy's ``max``)."""
+    worst = 0.0
+    for i in range(x.shape[0]):
+        up = max(z[i], 0.0) * min(ub[i] - x[i], 1.0)
+        lo = max(-z[i], 0.0) * min(x[i] - lb[i], 1.0)
+        if up != up or lo != lo:
+            return math.nan
+        worst = max(worst, up, lo)
+    return worst
+
+
+@kernel("Tuple((f8[::1], f8[::1]))(f8[:], f8[:], f8)")
+def _clip_box_kernel(lb, ub, inf):  # pragma: no cover (compiled)
+    """``(max(lb, −inf), min(ub, inf))`` (compiled, see :mod:`stack.jit`)."""
+    lo = np.empty(lb.shape[0])
+    hi = np.empty(ub.shape[0])
+    for i in range(lb.shape[0]):
+        lo[i] = max(lb[i], -inf)
+        hi[i] = min(ub[i], inf)
+    return lo, hi
 
 
 class _ProxsuiteBackend:
@@ -188,8 +214,7 @@ class _ProxsuiteBackend:
         return qp
 
     def _box(self, lb: np.ndarray, ub: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        inf = self.infinity
-        return np.maximum(lb, -inf), np.minimum(ub, inf)
+        return _clip_box_kernel(lb, ub, self.infinity)
 
     def _attempt(self, n, n_eq, H, g, A, b, l_box, u_box):
         """One init/update + solve; returns (status, x copy, iterations, message)."""

@@ -29,11 +29,15 @@ from stack import planner as pl
 from stack import jit
 from stack import model as model_mod
 from stack import quality as qm
+from stack.solvers import base as sb
+from stack.solvers import proxsuite_backend as pb
 
 KERNELS = (F._force_qp_kernel, F._rotation_error_kernel, ctl._contact_kernel, ctl._tracking_kernel,
            qm._grasp_quality_kernel, qm._object_quality_kernel, qm._hand_manipulability_kernel,
            qm._select_kernel, qm._rate_kernel, model_mod._tip_kernel, pl._velocity_force_kernel,
-           F._impedance_kernel, pl._gait_lp_kernel, pl._meets_plane_kernel)
+           F._impedance_kernel, pl._gait_lp_kernel, pl._meets_plane_kernel,
+           pb._box_complementarity_kernel, pb._clip_box_kernel, sb._usable_lp, sb._usable_qp,
+           sb._all_finite)
 SEED = 20261218
 #: Tolerance of kernel vs numpy: ulps of the largest entry (sum order of 3 terms).
 ULPS = 4
@@ -328,3 +332,18 @@ def test_impedance_kernel_is_the_numpy_expression_bit_for_bit():
         ref = gains.B * e_dot + gains.K * e + gains.I * integral
         assert got.tobytes() == ref.tobytes()
         assert ctl_k.integral.tobytes() == integral.tobytes()
+
+
+def test_proxsuite_box_kernels_equal_the_numpy_formulation():
+    rng = np.random.default_rng(SEED + 9)
+    for _ in range(300):
+        n = int(rng.integers(1, 20))
+        x, z = rng.normal(size=n), rng.normal(size=n) * (rng.random(n) < 0.5)
+        lb = x - rng.random(n) * (rng.random(n) < 0.7)
+        ub = np.where(rng.random(n) < 0.3, np.inf, x + rng.random(n))
+        up = np.maximum(z, 0.0) * np.minimum(ub - x, 1.0)
+        lo = np.maximum(-z, 0.0) * np.minimum(x - lb, 1.0)
+        assert pb._box_complementarity(x, z, lb, ub) == max(up.max(initial=0.0), lo.max(initial=0.0))
+        lo_b, hi_b = pb._clip_box_kernel(lb, ub, 1e20)
+        np.testing.assert_array_equal(lo_b, np.maximum(lb, -1e20))
+        np.testing.assert_array_equal(hi_b, np.minimum(ub, 1e20))
