@@ -82,6 +82,8 @@ N_JOINTS = 3
 # p1, p2, p3 count as collinear when twice their triangle area is below this fraction of
 # the squared longest edge (i.e. the triangle's height is < 1e-9 × its longest edge).
 _DEGENERATE_REL_TOL = 1e-9
+#: The three other fingers of each finger, in index order (also the kernels' constant).
+_OTHERS = np.array([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]])
 # Distance floor used by the joint-limit weighting when q is at / over a limit, as a
 # fraction of the joint range (see joint_limit_weights).
 _LIMIT_DISTANCE_FLOOR = 1e-6
@@ -386,38 +388,42 @@ def _hand_manipulability_kernel(q, lo, hi):  # pragma: no cover (compiled)
     return -0.5 * total
 
 
-@kernel("Tuple((f8, f8, f8))(f8[:, ::1], i8)")
-def _object_quality_kernel(p, free):  # pragma: no cover (compiled)
-    """``(Q_o, 2·area, longest edge²)`` of eq. (2) [m²] with ``p[free]`` free and the other
-    rows (index order) static: :func:`_plane_geometry` (``axes=False``) and
-    :func:`_object_quality`, the same operations; ``Q_o`` NaN for collinear static
-    contacts."""
-    if free == 0:
-        i1, i2, i3 = 1, 2, 3
-    elif free == 1:
-        i1, i2, i3 = 0, 2, 3
-    elif free == 2:
-        i1, i2, i3 = 0, 1, 3
-    else:
-        i1, i2, i3 = 0, 1, 2
-    p1x, p1y, p1z = p[i1, 0], p[i1, 1], p[i1, 2]
-    ux, uy, uz = p[i2, 0] - p1x, p[i2, 1] - p1y, p[i2, 2] - p1z
-    wx, wy, wz = p[i3, 0] - p1x, p[i3, 1] - p1y, p[i3, 2] - p1z
-    rx, ry, rz = p[free, 0] - p1x, p[free, 1] - p1y, p[free, 2] - p1z
+@kernel("UniTuple(f8, 13)(f8[:], f8[:], f8[:], f8[:])")
+def _plane_kernel(p1, p2, p3, pf):  # pragma: no cover (compiled)
+    """:func:`_plane_geometry` (compiled, see :mod:`stack.jit`) without its collinearity
+    error: ``(2·area, longest edge², l, w1, w2, x1, x2, n_x, n_y, n_z, u_x, u_y, u_z)``,
+    the same operations (``u = p2 − p1``, ``n = u × (p3 − p1)``, ``l = ‖u‖``, ``(w1, w2)``
+    vertex p3 and ``(x1, x2)`` the projected free point in plane coordinates); the caller
+    checks ``2·area > tol · longest edge²`` before using the rest (NaN/inf otherwise)."""
+    p1x, p1y, p1z = p1[0], p1[1], p1[2]
+    ux, uy, uz = p2[0] - p1x, p2[1] - p1y, p2[2] - p1z
+    wx, wy, wz = p3[0] - p1x, p3[1] - p1y, p3[2] - p1z
+    rx, ry, rz = pf[0] - p1x, pf[1] - p1y, pf[2] - p1z
     nx, ny, nz = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
     a2 = math.sqrt(nx * nx + ny * ny + nz * nz)
     uu = ux * ux + uy * uy + uz * uz
     ww = wx * wx + wy * wy + wz * wz
     vv = (wx - ux) ** 2 + (wy - uy) ** 2 + (wz - uz) ** 2
     longest2 = max(uu, ww, vv)
-    if not a2 > _DEGENERATE_REL_TOL * longest2:
-        return math.nan, a2, longest2
     lu = math.sqrt(uu)
     w1 = (wx * ux + wy * uy + wz * uz) / lu
     w2 = a2 / lu
     x1 = (rx * ux + ry * uy + rz * uz) / lu
     cx, cy, cz = uy * rz - uz * ry, uz * rx - ux * rz, ux * ry - uy * rx
     x2 = (nx * cx + ny * cy + nz * cz) / (a2 * lu)
+    return a2, longest2, lu, w1, w2, x1, x2, nx, ny, nz, ux, uy, uz
+
+
+@kernel("Tuple((f8, f8, f8))(f8[:, ::1], i8)")
+def _object_quality_kernel(p, free):  # pragma: no cover (compiled)
+    """``(Q_o, 2·area, longest edge²)`` of eq. (2) [m²] with ``p[free]`` free and the other
+    rows (index order) static: :func:`_plane_geometry` (``axes=False``) and
+    :func:`_object_quality`, the same operations; ``Q_o`` NaN for collinear static
+    contacts."""
+    i1, i2, i3 = _OTHERS[free, 0], _OTHERS[free, 1], _OTHERS[free, 2]
+    a2, longest2, lu, w1, w2, x1, x2, _, _, _, _, _, _ = _plane_kernel(p[i1], p[i2], p[i3], p[free])
+    if not a2 > _DEGENERATE_REL_TOL * longest2:
+        return math.nan, a2, longest2
     extra = 0.0  # Σ_e max(0, −d_e), left to right
     for de in (lu * x2, (w1 - lu) * x2 - w2 * (x1 - lu), -w1 * (x2 - w2) + w2 * (x1 - w1)):
         if de < 0.0:
@@ -600,25 +606,10 @@ def _rate_kernel(ps, pf, J, q, lo, hi, thres, w1, w2):  # pragma: no cover (comp
     :func:`joint_limit_weights` (1 inside the thresholds; the product ``J_freeᵀ ∇Q_o`` summed
     in index order)."""
     coef = np.empty(3)
-    p1x, p1y, p1z = ps[0, 0], ps[0, 1], ps[0, 2]
-    ux, uy, uz = ps[1, 0] - p1x, ps[1, 1] - p1y, ps[1, 2] - p1z
-    wx, wy, wz = ps[2, 0] - p1x, ps[2, 1] - p1y, ps[2, 2] - p1z
-    rx, ry, rz = pf[0] - p1x, pf[1] - p1y, pf[2] - p1z
-    nx, ny, nz = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
-    a2 = math.sqrt(nx * nx + ny * ny + nz * nz)
-    uu = ux * ux + uy * uy + uz * uz
-    ww = wx * wx + wy * wy + wz * wz
-    vv = (wx - ux) ** 2 + (wy - uy) ** 2 + (wz - uz) ** 2
-    longest2 = max(uu, ww, vv)
+    a2, longest2, lu, w1p, w2p, x1, x2, nx, ny, nz, ux, uy, uz = _plane_kernel(ps[0], ps[1], ps[2], pf)
     if not a2 > _DEGENERATE_REL_TOL * longest2:
         coef[0], coef[1], coef[2] = math.nan, a2, math.nan
         return coef, math.nan, longest2
-    lu = math.sqrt(uu)
-    w1p = (wx * ux + wy * uy + wz * uz) / lu
-    w2p = a2 / lu
-    x1 = (rx * ux + ry * uy + rz * uz) / lu
-    cx, cy, cz = uy * rz - uz * ry, uz * rx - ux * rz, ux * ry - uy * rx
-    x2 = (nx * cx + ny * cy + nz * cz) / (a2 * lu)
     d0 = lu * x2
     d1 = (w1p - lu) * x2 - w2p * (x1 - lu)
     d2 = -w1p * (x2 - w2p) + w2p * (x1 - w1p)
@@ -701,7 +692,6 @@ def remaining_quality(p, k) -> float:
     return _remaining_quality(p, k)
 
 
-_OTHERS = np.array([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]])
 
 
 def _remaining_qualities(rows) -> list[float]:
@@ -817,14 +807,7 @@ def _select_kernel(q, lo, hi, p, w1, w2, allowed):  # pragma: no cover (compiled
             r = (q[k, i] - 0.5 * (lo[k, i] + hi[k, i])) / (hi[k, i] - lo[k, i])
             acc = r * r if i == 0 else acc + r * r
         fm = -acc
-        if k == 0:
-            a, b, c = 1, 2, 3
-        elif k == 1:
-            a, b, c = 0, 2, 3
-        elif k == 2:
-            a, b, c = 0, 1, 3
-        else:
-            a, b, c = 0, 1, 2
+        a, b, c = _OTHERS[k, 0], _OTHERS[k, 1], _OTHERS[k, 2]
         ux, uy, uz = p[b, 0] - p[a, 0], p[b, 1] - p[a, 1], p[b, 2] - p[a, 2]
         wx, wy, wz = p[c, 0] - p[a, 0], p[c, 1] - p[a, 1], p[c, 2] - p[a, 2]
         nx = uy * wz - uz * wy

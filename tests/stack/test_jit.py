@@ -37,7 +37,7 @@ KERNELS = (F._force_qp_kernel, F._rotation_error_kernel, ctl._contact_kernel, ct
            qm._select_kernel, qm._rate_kernel, model_mod._tip_kernel, pl._velocity_force_kernel,
            F._impedance_kernel, pl._gait_lp_kernel, pl._meets_plane_kernel,
            pb._box_complementarity_kernel, pb._clip_box_kernel, sb._usable_lp, sb._usable_qp,
-           sb._all_finite)
+           sb._all_finite, qm._plane_kernel)
 SEED = 20261218
 #: Tolerance of kernel vs numpy: ulps of the largest entry (sum order of 3 terms).
 ULPS = 4
