@@ -650,29 +650,6 @@ def _rate_kernel(ps, pf, J, q, lo, hi, thres, w1, w2):  # pragma: no cover (comp
     return coef, a2, longest2
 
 
-def _rate_coefficients(grad_o: np.ndarray, J_free: np.ndarray, q: np.ndarray, lo: np.ndarray,
-                       hi: np.ndarray, thres: np.ndarray, w1: float, w2: float) -> np.ndarray:
-    """Eq. (7) from ``∇Q_o`` on validated arrays (all (3,), ``thres`` too):
-    ``w1 J_freeᵀ ∇Q_o + w2 c_w (q̄ − q) / (q_max − q_min)²``, elementwise on Python floats
-    in the order of the former numpy expression (the matrix product stays numpy). The
-    usual case, every joint within its threshold (``c_w = 1``), is decided on Python
-    floats too; otherwise ``c_w`` comes from :func:`_joint_limit_weights` (numpy ``log``)."""
-    jg = (J_free.T @ grad_o).tolist()
-    ql, lol, hil, tl = q.tolist(), lo.tolist(), hi.tolist(), thres.tolist()
-    mid = [0.5 * (a + b) for a, b in zip(lol, hil)]
-    cw = (1.0, 1.0, 1.0)
-    for qi, mi, ti in zip(ql, mid, tl):
-        dev = qi - mi
-        if dev < -ti or dev > ti:
-            cw = _joint_limit_weights(q, lo, hi, thres).tolist()
-            break
-    out = []
-    for i in range(N_JOINTS):
-        rng = hil[i] - lol[i]
-        out.append(w1 * jg[i] + w2 * cw[i] * (mid[i] - ql[i]) / (rng * rng))
-    return np.array(out)
-
-
 # --------------------------------------------------------------------------------------
 # Breaking-finger selection (Sec. 3)
 # --------------------------------------------------------------------------------------
@@ -694,31 +671,10 @@ def remaining_quality(p, k) -> float:
 
 
 
-def _remaining_qualities(rows) -> list[float]:
-    """``remaining_quality(p, k)`` for k = 0..3 at once [m²], from the rows of ``p`` as
-    Python sequences (``p.tolist()``).
-
-    Explicit component arithmetic on Python floats (the same operations, in the same
-    order, as ``np.linalg.norm(np.cross(b − a, c − a), axis=1)``, without their
-    overhead)."""
-    out = []
-    for i, j, k in _OTHERS_ROWS:
-        (ax, ay, az), (bx, by, bz), (cx, cy, cz) = rows[i], rows[j], rows[k]
-        ux, uy, uz = bx - ax, by - ay, bz - az
-        wx, wy, wz = cx - ax, cy - ay, cz - az
-        nx = uy * wz - uz * wy
-        ny = uz * wx - ux * wz
-        nz = ux * wy - uy * wx
-        out.append(math.sqrt(nx * nx + ny * ny + nz * nz))
-    return out
-
-
 #: Index lists of the three other fingers, per finger (read-only).
 OTHER_FINGERS = _OTHERS
 OTHER_FINGERS.setflags(write=False)
 
-#: ``_OTHERS`` as Python tuples (index lists of the three other fingers).
-_OTHERS_ROWS = tuple(tuple(int(i) for i in row) for row in _OTHERS)
 
 
 def _remaining_quality(p: np.ndarray, k: int) -> float:
@@ -795,7 +751,7 @@ def _select_kernel(q, lo, hi, p, w1, w2, allowed):  # pragma: no cover (compiled
     """:func:`select_breaking_finger` (compiled, see :mod:`stack.jit`): the first maximum
     over the ``allowed`` fingers of ``w1 · remaining_quality − w2 · finger_manipulability``
     (or the first NaN score, as ``np.argmax``); −1 if none is allowed. The same operations
-    as :func:`_remaining_qualities` and numpy's ``add.reduce(r * r, axis=1)`` (left to
+    as :func:`remaining_quality` and numpy's ``add.reduce(r * r, axis=1)`` (left to
     right)."""
     best = -1
     top = math.nan
