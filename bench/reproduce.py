@@ -2,9 +2,12 @@
 
     .venv/bin/python bench/reproduce.py [--duration 40] [--jobs 2] [--out bench/results/reproduction.md]
     .venv/bin/python bench/reproduce.py --only ROW... --merge   # re-run some rows into the existing report
+    .venv/bin/python bench/reproduce.py --config bench/configs/stiff.toml \
+        --out bench/results/reproduction_stiff.md                # every row with other controller settings
 
 Each row is one in-process closed-loop run (``stack.experiment.run_experiment``) with the
-default controller configuration; only the listed option changes. Figures are measured,
+default controller configuration (or ``--config FILE``'s, a controller configuration TOML
+as for ``fingergait run --config``); only the listed option changes. Figures are measured,
 not asserted; the paper's targets are in the last columns of the header comment.
 """
 
@@ -19,7 +22,7 @@ import platform
 import time
 from pathlib import Path
 
-from stack.config import ControllerConfig, config_from_dict
+from stack.config import ConfigError, ControllerConfig, config_from_dict, load_config
 from stack.experiment import ExperimentSpec, run_experiment
 from stack.plant import ContactSpec, ObjectSpec
 
@@ -58,14 +61,33 @@ ROWS = [
 
 
 def _one(args):
-    name, ctrl, obj, extra, duration = args
-    spec = ExperimentSpec(controller=config_from_dict(ctrl), object=ObjectSpec(**obj),
+    name, ctrl, obj, extra, duration, base = args
+    spec = ExperimentSpec(controller=config_from_dict(ctrl, base=base), object=ObjectSpec(**obj),
                           **{"duration": duration, **extra})  # a row may set its own duration
     t0 = time.perf_counter()
     result = run_experiment(spec)
     s = result.summary
     s["wall_s"] = time.perf_counter() - t0
     return name, s
+
+
+def config_overrides(config: ControllerConfig) -> dict:
+    """The fields of ``config`` that differ from the defaults, as nested dicts (what a
+    report prints of a ``--config`` file)."""
+    ours, default = dataclasses.asdict(config), dataclasses.asdict(ControllerConfig())
+
+    def diff(a: dict, b: dict) -> dict:
+        out = {}
+        for k, v in a.items():
+            if isinstance(v, dict):
+                sub = diff(v, b[k])
+                if sub:
+                    out[k] = sub
+            elif v != b[k]:
+                out[k] = list(v) if isinstance(v, tuple) else v
+        return out
+
+    return diff(ours, default)
 
 
 def machine_meta() -> dict:
@@ -105,6 +127,8 @@ def render(meta: dict, results: list, extra: dict) -> str:
         "Command: `.venv/bin/python bench/reproduce.py`. Paper (Sec. 6.3): continuous rotation with gaits, "
         "< 90° without; max position error 5 mm, max orientation error 0.02 rad; Q̇ > 0 during gaits. "
         "How far this hand can turn the cylinder without gaits: `results/no_gait_limit.md`.",
+        *([f"Controller configuration: `{meta['config']}` on top of the defaults (every row's own change on top "
+           f"of that): `{json.dumps(meta['config_overrides'], sort_keys=True)}`."] if meta.get("config") else []),
         *[f"Re-run on {r['when']} with `--merge` ({r['jobs']} runs in parallel), after a change that only they "
           f"exercise: {', '.join(r['rows'])}." for r in meta.get("reruns", [])],
         "'Tracked' rotation: up to the first time after settling that the orientation error exceeds 0.1 rad. "
@@ -178,6 +202,9 @@ def main() -> int:
     p.add_argument("--solvers", nargs="*", default=["piqp", "proxsuite", "exact"],
                    help="every row without its own solver also runs with these (robustness table); "
                         "the main table shows the first (the default, piqp)")
+    p.add_argument("--config", type=Path, metavar="FILE",
+                   help="controller configuration TOML under every row (as `fingergait run --config`; "
+                        "default: the built-in defaults)")
     p.add_argument("--merge", action="store_true",
                    help="with --only: run those rows and replace them in OUT's JSON (the others are kept; the "
                         "report says which rows were re-run when)")
@@ -204,9 +231,16 @@ def main() -> int:
             p.error("--solvers needs at least one name")
         if a.merge and not (a.only and out_json.is_file()):
             p.error(f"--merge needs --only and an existing {out_json}")
+        base, overrides = None, {}
+        if a.config is not None:
+            try:
+                base = load_config(a.config)
+            except (OSError, ConfigError) as exc:
+                p.error(f"--config {a.config}: {exc}")
+            overrides = config_overrides(base)
         rows = [r for r in ROWS if not a.only or any(o in r[0] for o in a.only)]
-        jobs = [(*r, a.duration) for r in rows]
-        extra_jobs = [(f"{r[0]} [{solver}]", {**r[1], "solver": solver}, r[2], r[3], a.duration)
+        jobs = [(*r, a.duration, base) for r in rows]
+        extra_jobs = [(f"{r[0]} [{solver}]", {**r[1], "solver": solver}, r[2], r[3], a.duration, base)
                       for r in rows if "solver" not in r[1] for solver in a.solvers[1:]]
         with mp.Pool(a.jobs) as pool:
             all_results = pool.map(_one, jobs + extra_jobs)
@@ -214,12 +248,18 @@ def main() -> int:
         extra = dict(all_results[len(jobs):])
         meta = {"duration": a.duration, "jobs": a.jobs, "solvers": a.solvers, "rows": [n for n, _ in results],
                 **machine_meta()}
+        if a.config is not None:
+            meta["config"], meta["config_overrides"] = str(a.config), overrides
         if a.merge:
             old = json.loads(out_json.read_text())
             old_meta = old.pop("_meta")
             if (old_meta["duration"], old_meta["solvers"]) != (a.duration, a.solvers):
                 p.error(f"--merge: {out_json} was run with --duration {old_meta['duration']} --solvers "
                         f"{' '.join(old_meta['solvers'])}; run with the same")
+            if old_meta.get("config_overrides", {}) != overrides:
+                p.error(f"--merge: {out_json} was run with the controller configuration "
+                        f"{old_meta.get('config', 'of the defaults')} ({old_meta.get('config_overrides', {})}), "
+                        f"this run with {a.config or 'the defaults'} ({overrides}); run with the same")
             unknown = [n for n in meta["rows"] if n not in old_meta["rows"]]
             if unknown:
                 p.error(f"--merge: rows {unknown} are not in {out_json}")

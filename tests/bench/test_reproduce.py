@@ -52,3 +52,80 @@ def test_merge_needs_rows_and_an_existing_report(tmp_path, monkeypatch, capsys):
         with pytest.raises(SystemExit):
             reproduce.main()
         assert "--merge needs --only and an existing" in capsys.readouterr().err
+
+
+def test_a_config_file_is_named_in_the_report_with_what_it_changes():
+    from pathlib import Path
+
+    from stack.config import load_config
+
+    path = Path(reproduce.__file__).parent / "configs" / "stiff.toml"
+    overrides = reproduce.config_overrides(load_config(path))
+    assert overrides == {"impedance": {"K": [200.0, 200.0, 200.0, 10.0, 10.0, 2.5],
+                                       "B": [10.0, 10.0, 10.0, 0.1, 0.1, 0.025],
+                                       "I": [200.0, 200.0, 200.0, 1.0, 1.0, 0.25]}}
+    text = reproduce.render({**META, "config": "bench/configs/stiff.toml", "config_overrides": overrides},
+                            [("cyl", _summary())], {})
+    assert "Controller configuration: `bench/configs/stiff.toml` on top of the defaults" in text
+    assert '"K": [200.0, 200.0, 200.0, 10.0, 10.0, 2.5]' in text
+    assert "Controller configuration" not in reproduce.render(META, [("cyl", _summary())], {})
+
+
+def test_the_stiff_config_file_is_the_push_maps_stiff_variant():
+    from pathlib import Path
+
+    from bench.disturbance import VARIANTS
+    from stack.config import config_from_dict, load_config
+
+    path = Path(reproduce.__file__).parent / "configs" / "stiff.toml"
+    assert load_config(path) == config_from_dict(VARIANTS["stiff"])
+    assert reproduce.config_overrides(config_from_dict({})) == {}
+
+
+def test_a_bad_config_file_is_a_clear_error(tmp_path, monkeypatch, capsys):
+    import pytest
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[impedance]\nK = [1.0]\n")
+    for path, words in ((bad, "impedance"), (tmp_path / "missing.toml", "No such file")):
+        monkeypatch.setattr("sys.argv", ["reproduce.py", "--config", str(path), "--out", str(tmp_path / "r.md")])
+        with pytest.raises(SystemExit) as exc:
+            reproduce.main()
+        assert exc.value.code == 2
+        err = capsys.readouterr().err
+        assert f"--config {path}:" in err and words in err
+    assert not (tmp_path / "r.md").exists()
+
+
+def test_merge_refuses_another_controller_configuration(tmp_path, monkeypatch, capsys):
+    import json
+
+    import pytest
+
+    out = tmp_path / "r.md"
+    meta = {**META, "rows": ["cylinder, 90 s"], "config": "bench/configs/stiff.toml",
+            "config_overrides": {"impedance": {"K": [200.0] * 3 + [10.0, 10.0, 2.5]}},
+            "solvers": ["piqp", "proxsuite", "exact"]}
+    out.with_suffix(".json").write_text(json.dumps({"_meta": meta, "cylinder, 90 s": _summary()}))
+    monkeypatch.setattr(reproduce, "_one", lambda args: (args[0], _summary()))
+    monkeypatch.setattr(reproduce.mp, "Pool", _SerialPool)
+    monkeypatch.setattr("sys.argv", ["reproduce.py", "--merge", "--only", "cylinder, 90 s", "--out", str(out)])
+    with pytest.raises(SystemExit):
+        reproduce.main()
+    assert "was run with the controller configuration bench/configs/stiff.toml" in capsys.readouterr().err
+
+
+class _SerialPool:
+    """mp.Pool stand-in: maps in this process."""
+
+    def __init__(self, n):
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def map(self, fn, items):
+        return [fn(x) for x in items]
