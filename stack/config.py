@@ -362,14 +362,18 @@ class ForceConfig:
 class ImpedanceConfig:
     """Impedance with integral term (eq. 11), diagonal over [x, y, z, rx, ry, rz].
 
-    Defaults: Sec. 6.2 (K^d printed with five entries; the 5th rotational entry is read
-    as 0.2 by symmetry with B^d and I^d).
+    Defaults: K, B, I from Sec. 6.2 (K^d is printed with five entries, 50·diag(1, 1, 1,
+    0.2, 0.05); the missing one, ry, is read as 0.2 by symmetry with rx, as B^d and I^d
+    have it); ``integral_limit`` is ours (the paper's eq. 11 has no bound: ``None`` in
+    :class:`stack.forces.Impedance`). The clamp caps the integral's force at I ×
+    limit = 2.5 N per axis and its torque at 0.5 / 0.125 N·m (rx, ry / rz); a steady
+    load beyond that leaves a steady error.
 
     Attributes:
         K: Stiffness [N/m, N·m/rad].
         B: Damping [N·s/m, N·m·s/rad].
         I: Integral gain [N/(m·s), N·m/(rad·s)].
-        integral_limit: Anti-windup bound on ∫e per axis [m·s, rad·s].
+        integral_limit: Anti-windup bound on ∫e per axis [m·s, rad·s] (ours).
         mass_estimate: The controller's belief of the object mass [kg] (used for the
             gravity feed-forward of eq. 12b).
     """

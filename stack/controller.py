@@ -58,16 +58,23 @@ non-finite torque.
 - Non-finite observation (NaN/Inf in t, q, q̇, tactile or the object's pose/twist;
   one ``isfinite`` over them): the observation is not used (no state changes) and the
   output is the last finite torque command, zero before the first [nonfinite_obs].
-- A finger whose contact Jacobian is non-finite (a model fault; one ``isfinite`` per
-  tick) goes limp: it counts as out of contact (it leaves the force QP, a gait it
-  holds for or slides in is aborted, with < 3 usable fingers the controller is LOST)
-  and gets its gravity torque N(q) only [kinematics_faults].
+- A finger whose contact Jacobian is non-finite (a model fault, e.g. a NaN tip
+  placement; one ``isfinite`` per tick) goes limp: it counts as out of contact (it
+  leaves the force QP, a gait it holds for or slides in is aborted, with < 3 usable
+  fingers the controller is LOST), it is the free finger of the grasp quality (its point
+  is not used) and gets its gravity torque N(q) only [kinematics_faults].
+- A finger flagged in contact whose tactile location is zero (no direction): it keeps
+  its last normal (the horizontal guess if it has none yet) and stays in contact on its
+  force reading [tactile_faults].
 - Invalid data inside the math of one finger (eq. 8 LP builder: an LP failure, see
   above; eq. 9 for that finger: NaN torque) or a non-finite computed torque (e.g.
   τ = Jᵀf with a NaN Jacobian): each finger with a non-finite torque keeps its previous
   finite torque [nonfinite_guards].
 - Invalid data elsewhere in the math (a ``ValueError`` of the eq. 11/12 helpers, a zero
-  quaternion): the observation's tick is answered like a non-finite one [math_faults].
+  quaternion): the tick is answered with the last finite command, like a non-finite
+  observation, but the state the tick had already updated before the fault (the
+  trajectory clock, the contact anchors and last normals, mode changes, counters) stays
+  updated [math_faults].
 - A computed torque beyond a joint's effort limit (URDF ``effort``, 2 N·m): saturated
   to ±limit [torque_clips]. The output is always finite and within the limits.
 - A finger off the surface for ``gait.reacquire_after`` (e.g. the object was pushed
@@ -268,6 +275,7 @@ FAULT_BITS = {
     "off_track": 1024,  # the object is off its trajectory: no gait starts, a running one aborts
     "wound": 2048,  # the hand is wound up (Q_h below TaskConfig.pause_wound): the desired motion waits
     "reacquire_return": 4096,  # a stuck re-acquiring finger returns to its last touching posture
+    "tactile_fault": 8192,  # a finger in contact with a zero tactile location: its last normal kept
 }
 
 #: A stuck finger's joint-space return ends when every joint is this close to its target
@@ -284,6 +292,7 @@ class _Contacts:
     jacobians: np.ndarray  # (4, 3, 3) contact-point Jacobians [m/rad]
     in_contact: np.ndarray  # (4,) bool
     force: np.ndarray  # (4,) [N]
+    bad_location: np.ndarray  # (4,) bool: in contact with a zero tactile location (last normal kept)
 
 
 def _wrench_forces(fqp: forces.ForceQP, normals: np.ndarray, active: np.ndarray, squeeze: float,
@@ -376,21 +385,24 @@ def _tracking_kernel(v, tip_pos, normals, q, in_contact, t, reacquire_after, anc
     return R, e, e_dot, far, True
 
 
-@kernel("Tuple((f8[:, ::1], f8[:, ::1], f8[:, :, ::1], b1[::1]))"
+@kernel("Tuple((f8[:, ::1], f8[:, ::1], f8[:, :, ::1], b1[::1], b1[::1]))"
         "(f8[:, :, ::1], f8[:, ::1], b1[::1], f8[::1], f8, f8[:, ::1], f8[:, ::1], f8[::1], f8,"
         " f8[:, :, ::1], f8[:, :, ::1])")
 def _contact_kernel(tip_rot, location, flags, force, threshold, last, tip_pos, obj_pos, r,
                     Jv, Jw):  # pragma: no cover (compiled)
     """The contact estimate (compiled, see :mod:`stack.jit`): ``(points, normals,
-    jacobians, in_contact)``, updating ``last`` (4, 3), the last known normals, in place.
+    jacobians, in_contact, bad_location)``, updating ``last`` (4, 3), the last known
+    normals, in place.
 
     Per finger k: in contact when flagged and pressing more than ``threshold`` [N]; then
     the outward normal is minus the tactile location in the world, ``−u/‖u‖`` with ``u =
-    R_tip · location``. A finger that never touched (``last`` NaN) assumes the surface
-    faces its tip from the object's axis (horizontally). The contact point is ``tip − r
+    R_tip · location``; a zero location (no direction: a tactile fault) keeps the last
+    normal and sets ``bad_location[k]``. A finger without a normal yet (``last`` NaN)
+    assumes the surface faces its tip from the object's axis (horizontally). The contact point is ``tip − r
     n`` [m] and its Jacobian ``J_v − skew(point − tip) J_ω`` [m/rad]."""
     nf = tip_pos.shape[0]
     in_contact = np.empty(nf, np.bool_)
+    bad = np.zeros(nf, np.bool_)
     points = np.empty((nf, 3))
     normals = np.empty((nf, 3))
     jac = np.empty((nf, 3, 3))
@@ -402,8 +414,11 @@ def _contact_kernel(tip_rot, location, flags, force, threshold, last, tip_pos, o
             u1 = tip_rot[k, 1, 0] * location[k, 0] + tip_rot[k, 1, 1] * location[k, 1] + tip_rot[k, 1, 2] * location[k, 2]
             u2 = tip_rot[k, 2, 0] * location[k, 0] + tip_rot[k, 2, 1] * location[k, 1] + tip_rot[k, 2, 2] * location[k, 2]
             nu = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
-            last[k, 0], last[k, 1], last[k, 2] = -(u0 / nu), -(u1 / nu), -(u2 / nu)
-        elif math.isnan(last[k, 0]):
+            if nu > 0.0:
+                last[k, 0], last[k, 1], last[k, 2] = -(u0 / nu), -(u1 / nu), -(u2 / nu)
+            else:  # a zero tactile location: no normal this tick, the last one stands
+                bad[k] = True
+        if math.isnan(last[k, 0]):
             d0, d1 = tip_pos[k, 0] - obj_pos[0], tip_pos[k, 1] - obj_pos[1]
             nd = max(math.sqrt(d0 * d0 + d1 * d1), 1e-9)
             last[k, 0], last[k, 1], last[k, 2] = d0 / nd, d1 / nd, 0.0
@@ -416,7 +431,7 @@ def _contact_kernel(tip_rot, location, flags, force, threshold, last, tip_pos, o
             jac[k, 0, j] = Jv[k, 0, j] - (r1 * w2 - r2 * w1)  # skew(r) J_ω = r × J_ω
             jac[k, 1, j] = Jv[k, 1, j] - (r2 * w0 - r0 * w2)
             jac[k, 2, j] = Jv[k, 2, j] - (r0 * w1 - r1 * w0)
-    return points, normals, jac, in_contact
+    return points, normals, jac, in_contact, bad
 
 
 class DualStageController:
@@ -479,7 +494,7 @@ class DualStageController:
             "lp_fail_aborts": 0, "fallback_holds": 0, "fallback_hold_ticks": 0,
             "nonfinite_obs": 0, "math_faults": 0, "nonfinite_guards": 0, "torque_clips": 0,
             "kinematics_faults": 0, "reacquire_ticks": 0, "gait_deferrals": 0, "off_track_aborts": 0,
-            "reacquire_returns": 0,
+            "reacquire_returns": 0, "tactile_faults": 0,
         }
         #: Message of the last math fault ("" if none).
         self.last_fault = ""
@@ -542,13 +557,13 @@ class DualStageController:
         """The contact estimate of this tick (:func:`_contact_kernel`) from the tactile
         readings, the fingertip kinematics and the last known normals."""
         v = self._obs_v
-        points, normals, jac, in_contact = _contact_kernel(
+        points, normals, jac, in_contact, bad = _contact_kernel(
             kin.tip_rotations, v[_OBS_SLICES["location"]].reshape(4, 3),
             np.array(obs.tactile.in_contact, dtype=bool), v[_OBS_SLICES["force"]],
             self.config.force.contact_threshold, self.last_normals, kin.tip_positions,
             v[_OBS_SLICES["object_pos"]], self.config.tip_radius, kin.tip_jacobians,
             kin.tip_angular_jacobians)
-        return _Contacts(points, normals, jac, in_contact, v[_OBS_SLICES["force"]])
+        return _Contacts(points, normals, jac, in_contact, v[_OBS_SLICES["force"]], bad)
 
     # ---------------------------------------------------------------- helpers
     def _reacquire(self, obs: Observation, kin: HandKinematics, c: _Contacts, R: np.ndarray, b: int,
@@ -711,7 +726,8 @@ class DualStageController:
             np.clip(tau, -self.model.effort_max, self.model.effort_max, out=tau)
 
     def _safe_output(self, obs: Observation, t_start: float, bit: int) -> tuple[TorqueCommand, Diagnostics]:
-        """The last finite torque command (zero before the first), state untouched."""
+        """The last finite torque command (zero before the first); the state is not
+        touched here (a math fault keeps what its tick had updated before it)."""
         diag = Diagnostics(mode=self.mode, breaking=self.breaking, forces=self.f_prev.copy(),
                            desired=self._desired_last, faults=bit)
         diag.times = {"kinematics": 0.0, "quality": 0.0, "lp": 0.0, "qp": 0.0,
@@ -725,10 +741,20 @@ class DualStageController:
         qdot = self._obs_v[12:24].reshape(4, 3)
         kin = self.model.kinematics(self._obs_v[:12], check=False)  # finite: _observation_vector
         c = self._contacts(obs, kin)
+        if c.bad_location.any():  # a tactile fault: the finger keeps its last normal
+            self.counters["tactile_faults"] += 1
+            diag.faults |= FAULT_BITS["tactile_fault"]
+            self.last_fault = (f"zero tactile location of finger(s) {np.flatnonzero(c.bad_location).tolist()} in "
+                               "contact: last normal kept")
         broken = None
         if not np.isfinite(c.jacobians).all():  # a model fault: that finger cannot be used
             broken = ~np.isfinite(c.jacobians).all(axis=(1, 2))
             c.in_contact &= ~broken
+            # finite stand-ins for its point and normal (e.g. a NaN tip placement): it is in
+            # no contact and the quality's free finger (below), so neither is used, but the
+            # quality and force-QP helpers check every row
+            c.points[broken] = self._obs_v[_OBS_SLICES["object_pos"]]
+            c.normals[broken & ~np.isfinite(c.normals).all(axis=1)] = (0.0, 0.0, 1.0)
             self.counters["kinematics_faults"] += 1
             diag.faults |= FAULT_BITS["kinematics_fault"]
             self.last_fault = f"non-finite contact Jacobian of finger(s) {np.flatnonzero(broken).tolist()}"
@@ -807,9 +833,10 @@ class DualStageController:
 
         # ---- grasp quality (Sec. 3) and gait trigger
         t_q0 = time.perf_counter()
+        limp = int(np.flatnonzero(broken)[0]) if broken is not None else -1  # free in Q: its point unused
         if self.mode == Mode.HOLD:
-            cand = quality.select_breaking_finger(q, self.q_min, self.q_max, c.points,
-                                                  cfg.quality.w1, cfg.quality.w2, check=self._check)
+            cand = limp if limp >= 0 else quality.select_breaking_finger(
+                q, self.q_min, self.q_max, c.points, cfg.quality.w1, cfg.quality.w2, check=self._check)
             gq = self._quality(q, c, cand)
             if self.q_ref is None and n_contact == 4:
                 self.q_ref = gq.Q
@@ -837,7 +864,7 @@ class DualStageController:
         elif self.mode == Mode.GAIT:
             gq = self._quality(q, c, self.breaking)
         else:
-            gq = self._quality(q, c, 0) if n_contact >= 3 else None
+            gq = self._quality(q, c, max(limp, 0)) if n_contact >= 3 else None
         if gq is not None:
             diag.Q, diag.Q_o, diag.Q_h = gq.Q, gq.Q_o, gq.Q_h
             # TaskConfig.pause_wound (ours): the hand's manipulability (eq. 1) is too low,
@@ -946,6 +973,8 @@ class DualStageController:
                     tau[sl] += jtf[sl]
                 elif self.mode == Mode.GAIT and k == self.breaking:
                     continue
+                elif broken is not None and broken[k]:
+                    continue  # limp: gravity only (below)
                 elif far[k]:
                     self._reacquire(obs, kin, c, R, k, qdot[k], tau, diag)
                 else:

@@ -376,6 +376,8 @@ def fault_summary(s: dict, control_dt: float) -> dict:
       last finite command (non-finite observation, invalid data in the math), ticks
       whose torque had non-finite entries replaced and ticks whose torque was saturated
       to the joint effort limits;
+    - ``kinematics_faults``, ``tactile_faults``: ticks with a limp finger (non-finite
+      contact Jacobian) and with a finger in contact at a zero tactile location;
     - ``reacquire_ticks``: ticks in which a finger off the surface for too long moved
       back toward where it last touched the object, ``reacquire_s_max``: the longest
       stretch of such ticks [s] (0 without any); ``reacquire_returns``: stretches in
@@ -410,6 +412,7 @@ def fault_summary(s: dict, control_dt: float) -> dict:
         "nonfinite_guards": int(((faults & FAULT_BITS["nonfinite_guard"]) != 0).sum()),
         "torque_clips": int(((faults & FAULT_BITS["torque_clip"]) != 0).sum()),
         "kinematics_faults": int(((faults & FAULT_BITS["kinematics_fault"]) != 0).sum()),
+        "tactile_faults": int(((faults & FAULT_BITS["tactile_fault"]) != 0).sum()),
         "reacquire_ticks": int(reacquire.sum()),
         "reacquire_s_max": max(((e - b) * control_dt for b, e in _runs(reacquire)), default=0.0),
         "reacquire_returns": len(_runs(returning)),

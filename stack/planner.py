@@ -10,7 +10,10 @@ Per control tick (2 ms) for the breaking finger ``I_b``:
    :class:`~stack.solvers.problems.LinearProgram` in minimisation form;
 3. a solver backend returns ``q̇_des``; :func:`velocity_force_torque` turns it into the
    finger torque of eq. (9);
-4. :func:`should_terminate` ends the gait when ``Q̇ = cᵀ q̇_des < δ`` (end of Sec. 4.2).
+4. the gait ends when ``Q̇ = cᵀ q̇_des < δ`` (end of Sec. 4.2; :func:`should_terminate` is that
+   test; the controller applies it after ``GaitConfig.min_duration``, with a
+   ``max_duration`` bound and an optional "achievable" rate, see
+   :class:`stack.config.GaitConfig`).
 
 Trusted calls: :func:`build_gait_lp` and :func:`velocity_force_torque` take a keyword
 ``check``; ``check=False`` skips the argument validation for a caller that knows its

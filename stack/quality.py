@@ -9,7 +9,9 @@ Conventions (whole module):
 - ``p``: contact / fingertip points in the world frame, shape (4, 3) [m].
 - ``J``: 3×3 translational Jacobian of one finger's contact point, ``v = J q̇`` [m/rad].
 - Qualities: ``Q_o`` is a doubled area [m²]; ``Q_h`` is dimensionless; ``Q = w1 Q_o + w2 Q_h``
-  (eq. 3) mixes them with the paper's weights (``w1 = 0.99``, ``w2 = 0.01``, Sec. 6.2).
+  (eq. 3) mixes them; this module's defaults are the paper's weights (``w1 = 0.99``,
+  ``w2 = 0.01``, Sec. 6.2), the controller passes its own (``QualityConfig``: ``w2`` = 0.06
+  by default, see there why).
 
 Object quality as a piecewise-linear function
 ---------------------------------------------

@@ -238,16 +238,21 @@ def test_nan_problem_data_is_refused_by_the_backends():
 
 
 # ----------------------------------------------------------------- numeric faults
-def _nan_jacobian(loop: Loop, finger: int, t0: float, t1: float):
-    """A model fault: finger's tip Jacobian NaN for t0 ≤ t < t1."""
+def _nan_jacobian(loop: Loop, finger: int, t0: float, t1: float, what: str = "jacobian"):
+    """A model fault: finger's tip Jacobian (``what="jacobian"``) or its tip placement
+    (``"placement"``: position and rotation) NaN for t0 ≤ t < t1."""
     model = loop.ctrl.model
     kin = model.kinematics
 
     def broken(q, **kw):
         k = kin(q, **kw)
-        J = k.tip_jacobians.copy()
-        J[finger] = np.nan
-        return dataclasses.replace(k, tip_jacobians=J)
+        if what == "jacobian":
+            J = k.tip_jacobians.copy()
+            J[finger] = np.nan
+            return dataclasses.replace(k, tip_jacobians=J)
+        p, R = k.tip_positions.copy(), k.tip_rotations.copy()
+        p[finger], R[finger] = np.nan, np.nan
+        return dataclasses.replace(k, tip_positions=p, tip_rotations=R)
 
     def hook(lp, obs):
         if t0 - EPS <= obs.t < t1 - EPS:
@@ -258,17 +263,19 @@ def _nan_jacobian(loop: Loop, finger: int, t0: float, t1: float):
     return hook
 
 
+@pytest.mark.parametrize("what", ["jacobian", "placement"])
 @pytest.mark.parametrize("which", ["breaking", "holder"])
-def test_nan_jacobian_finger_goes_limp(which):
+def test_nan_jacobian_finger_goes_limp(which, what):
     loop = Loop("piqp")
     t_gait = _to_gait(loop)
     z0 = loop.obs.object_pos[2]
     b = loop.ctrl.breaking
     finger = b if which == "breaking" else (b + 2) % 4
     t0 = t_gait + 0.05
-    loop.run(t0 + 0.5, _nan_jacobian(loop, finger, t0, t0 + 0.2))
+    loop.run(t0 + 0.5, _nan_jacobian(loop, finger, t0, t0 + 0.2, what))
     c = loop.ctrl.counters
     assert c["kinematics_faults"] == 100
+    assert c["math_faults"] == 0  # the quality and the force QP went on without that finger
     assert c["gait_aborts"] == 1 and loop.events[1] == (pytest.approx(t0, abs=1e-9), "abort")
     w = loop.window(t0, t0 + 0.2)
     assert (w["faults"] & FAULT_BITS["kinematics_fault"]).all()
@@ -282,6 +289,36 @@ def test_nan_jacobian_finger_goes_limp(which):
     # a limp holder during the aborted gait can leave 2 contacts for a moment (measured
     # with armature 5e-4: one LOST episode, re-grasped); every LOST episode must end in a re-grasp
     assert c["lost_episodes"] <= 1 and c["regrasps"] == c["lost_episodes"]
+
+
+def test_a_zero_tactile_location_keeps_the_last_normal_and_the_grasp():
+    """A holder's tactile sensor reports contact at location 0 (no direction) for 0.2 s
+    during a gait: its last normal stands, it keeps holding, the fault is flagged."""
+    loop = Loop("piqp")
+    t_gait = _to_gait(loop)
+    z0 = loop.obs.object_pos[2]
+    finger = (loop.ctrl.breaking + 2) % 4
+    t0 = t_gait + 0.05
+    normals = []
+
+    def hook(lp, obs):
+        if t0 - EPS <= obs.t < t0 + 0.2 - EPS:
+            normals.append(lp.ctrl.last_normals[finger].copy())
+            loc = np.array(obs.tactile.location, dtype=float)
+            loc[finger] = 0.0
+            return dataclasses.replace(obs, tactile=dataclasses.replace(obs.tactile, location=loc))
+        return None
+
+    loop.run(t0 + 0.5, hook)
+    c = loop.ctrl.counters
+    w = loop.window(t0, t0 + 0.2)
+    flagged = (w["faults"] & FAULT_BITS["tactile_fault"]) != 0
+    assert c["tactile_faults"] == int(flagged.sum()) >= 90  # it stays pressed: flagged on (almost) every tick
+    assert c["math_faults"] == 0 and c["nonfinite_guards"] == 0
+    np.testing.assert_array_equal(normals[-1], normals[0])  # the normal did not move
+    assert np.isfinite(normals[0]).all()
+    loop.assert_output_safe()
+    _held(loop, t_gait, z0)
 
 
 def test_nonfinite_observation_gets_the_last_command():
@@ -436,11 +473,11 @@ def test_fault_summary_counts_episodes():
     faults = np.array([0, hold, hold | re, 0, FAULT_BITS["nonfinite_obs"], hold | re, re | ret,
                        FAULT_BITS["torque_clip"] | FAULT_BITS["off_track"], FAULT_BITS["gait_deferred"],
                        FAULT_BITS["nonfinite_guard"] | FAULT_BITS["math_fault"] | FAULT_BITS["off_track"]
-                       | FAULT_BITS["wound"]])
+                       | FAULT_BITS["wound"] | FAULT_BITS["tactile_fault"]])
     s = fault_summary({"mode": mode, "faults": faults}, 0.002)
     assert s == {"lost_episodes": 2, "regrasps": 1, "lost_s_max": pytest.approx(0.006), "fallback_holds": 2,
                  "fallback_hold_s": pytest.approx(0.006), "nonfinite_obs": 1, "math_faults": 1,
-                 "nonfinite_guards": 1, "torque_clips": 1, "kinematics_faults": 0, "reacquire_ticks": 3,
+                 "nonfinite_guards": 1, "torque_clips": 1, "kinematics_faults": 0, "tactile_faults": 1, "reacquire_ticks": 3,
                  "reacquire_s_max": pytest.approx(0.004), "reacquire_returns": 1, "reacquire_return_ticks": 1,
                  "gait_deferrals": 1, "off_track_ticks": 2,
                  "off_track_s": pytest.approx(0.004), "wound_ticks": 1, "wound_s": pytest.approx(0.002)}
@@ -570,7 +607,7 @@ def test_reacquire_comes_back_along_the_contact_normal(side_mm, along):
     ctrl._anchor[b], ctrl._anchor_n[b] = a, n
     c = _Contacts(points=kin.tip_positions.copy(), normals=np.tile(n, (4, 1)),
                   jacobians=kin.point_jacobians(kin.tip_positions), in_contact=np.zeros(4, bool),
-                  force=np.zeros(4))
+                  force=np.zeros(4), bad_location=np.zeros(4, bool))
     ctrl._off_since[b] = 0.0
     obs = SimpleNamespace(object_pos=np.zeros(3), t=g.reacquire_after, q=kin.q)
     qdot_des = ctrl._reacquire(obs, kin, c, np.eye(3), b, np.zeros(3), np.zeros(12), Diagnostics())
@@ -604,7 +641,7 @@ def _stuck_finger(gait: dict | None = None):
     ctrl._off_since[0] = 0.0
     c = _Contacts(points=kin.tip_positions.copy(), normals=np.tile(n, (4, 1)),
                   jacobians=kin.point_jacobians(kin.tip_positions), in_contact=np.zeros(4, bool),
-                  force=np.zeros(4))
+                  force=np.zeros(4), bad_location=np.zeros(4, bool))
     return ctrl, kin, c, q_touch
 
 

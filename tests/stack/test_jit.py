@@ -118,6 +118,37 @@ def test_contact_kernel_equals_the_numpy_formulation():
             _assert_close(a, b)
         _assert_close(last_k, last_r)  # the last normals are updated in place alike
         assert np.isfinite(last_k).all()
+        assert not got[4].any()  # unit locations: no tactile fault
+
+
+def test_a_zero_tactile_location_keeps_the_last_normal():
+    """A finger flagged in contact with a zero location (no direction) keeps its last
+    normal, or the horizontal guess if it has none yet, and is reported; the others are
+    as without it."""
+    rng = np.random.default_rng(SEED)
+    tip_rot = np.array([_random_rotation(rng) for _ in range(4)])
+    loc = rng.normal(size=(4, 3))
+    loc /= np.linalg.norm(loc, axis=1, keepdims=True)
+    flags, force = np.ones(4, bool), np.full(4, 1.0)
+    last = rng.normal(size=(4, 3))
+    last /= np.linalg.norm(last, axis=1, keepdims=True)
+    last[2] = np.nan  # finger 2 never touched
+    tip_pos = rng.normal(scale=0.05, size=(4, 3))
+    rest = (tip_pos, np.zeros(3), 0.012, rng.normal(size=(4, 3, 3)), rng.normal(size=(4, 3, 3)))
+    good_last = last.copy()
+    good = ctl._contact_kernel(tip_rot, loc, flags, force, 0.1, good_last, *rest)
+    loc[[1, 2]] = 0.0
+    bad_last = last.copy()
+    points, normals, jac, in_contact, bad = ctl._contact_kernel(tip_rot, loc, flags, force, 0.1, bad_last, *rest)
+    np.testing.assert_array_equal(bad, [False, True, True, False])
+    np.testing.assert_array_equal(in_contact, [True] * 4)  # the force reading stands
+    np.testing.assert_array_equal(normals[1], last[1])
+    horizontal = tip_pos[2, :2] / np.linalg.norm(tip_pos[2, :2])
+    np.testing.assert_allclose(normals[2], [*horizontal, 0.0], rtol=0, atol=1e-15)
+    for k in (0, 3):
+        np.testing.assert_array_equal(normals[k], good[1][k])
+        np.testing.assert_array_equal(points[k], good[0][k])
+    assert np.isfinite(points).all() and np.isfinite(jac).all() and np.isfinite(bad_last).all()
 
 
 def _force_qp_args():
