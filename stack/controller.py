@@ -939,6 +939,8 @@ class DualStageController:
                 done = (elapsed >= g.min_duration and rate < g.delta) or elapsed >= g.max_duration
                 if done and c.in_contact[b]:
                     self._end_gait(obs.t, "end", diag, q, c)
+                    # it holds from this tick on: J_bᵀ f*_b below instead of this eq. (9) torque
+                    tau[sl] = kin.gravity[sl]
 
         # ---- manipulation controller (Sec. 5, eq. 11-12)
         t_qp0 = time.perf_counter()

@@ -321,6 +321,33 @@ def test_a_zero_tactile_location_keeps_the_last_normal_and_the_grasp():
     _held(loop, t_gait, z0)
 
 
+def test_the_gait_end_tick_holds_without_the_sliding_torque():
+    """On the tick a gait ends the finger is a holder again: its torque is N(q) + J_bᵀ f*_b
+    of that tick's force QP, without eq. (9)'s torque on top."""
+    loop = Loop("piqp")
+    seen = {}
+
+    def hook(lp, obs):
+        if lp.events and lp.events[-1][1] == "end":
+            raise _Stop
+        seen["b"], seen["obs"] = lp.ctrl.breaking, obs
+        return None
+
+    with pytest.raises(_Stop):
+        loop.run(10.0, hook)
+    b, obs = seen["b"], seen["obs"]
+    assert b >= 0
+    tau = loop.taus[-1]
+    ctrl = loop.ctrl
+    kin = ctrl.model.kinematics(obs.q)
+    R = kin.tip_rotations[b]
+    u = R @ np.asarray(obs.tactile.location[b], dtype=float)
+    n = -u / np.linalg.norm(u)
+    J = kin.point_jacobian(b, kin.tip_positions[b] - ctrl.config.tip_radius * n)
+    sl = slice(3 * b, 3 * b + 3)
+    np.testing.assert_allclose(tau[sl], kin.gravity[sl] + J.T @ ctrl.f_prev[sl], rtol=0, atol=1e-9)
+
+
 def test_nonfinite_observation_gets_the_last_command():
     loop = Loop("piqp")
     loop.run(3.0)
