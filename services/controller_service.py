@@ -19,6 +19,14 @@ Faults:
   rotating. The same happens within a run when the observation tick jumps by more than
   ``resync_gap`` ticks (default 25 = 50 ms at 500 Hz: this controller was frozen or cut
   off, its integrators and gait state are stale). Each is counted as a resync.
+* **A stray observation ahead of the stream** (a valid message with a far-future tick or
+  another epoch: a faulty or forged publisher): it is answered like any newer one, and
+  the plant's real observations then look old. After ``stale_rejoin`` (default 3) of
+  them in a row, with none newer in between, the service takes the stray for what it is,
+  forgets the run and joins the stream at its current observation (a fresh controller,
+  as above; counted in ``rejoins`` of the ``controller/config`` reply). In lockstep that
+  costs the plant ``stale_rejoin`` − 1 re-sends (``resend_interval`` each), in realtime
+  as many ticks.
 * **The plant goes away** (its liveliness token disappears: killed, or frozen longer than
   the zenoh lease): the controller logs it, forgets the run and waits idle (blocking
   timed waits of :data:`_IDLE_WAIT`, no busy loop) for a plant to come back, up to
@@ -87,6 +95,11 @@ class ControllerOptions:
         serve: Keep serving after the end of a run (until interrupted).
         resync_gap: An observation more than this many ticks after the last answered one
             makes a fresh controller join the running task [ticks].
+        stale_rejoin: After this many observations in a row that are all older (by epoch,
+            tick) than the newest one answered, that newest one is taken for a stray
+            (a faulty or forged message ahead of the plant's stream): the run is forgotten
+            and the controller joins the stream again [observations] (in lockstep the
+            plant re-publishes an unanswered observation every ``resend_interval``).
         plant_return_timeout: How long a plant that went away is waited for (``None``:
             unbounded).
     """
@@ -96,6 +109,7 @@ class ControllerOptions:
     idle_timeout: float = 30.0
     serve: bool = False
     resync_gap: int = 25
+    stale_rejoin: int = 3
     plant_return_timeout: float | None = None
 
     def __post_init__(self) -> None:
@@ -107,6 +121,8 @@ class ControllerOptions:
                 raise ValueError(f"{name} must be > 0 [s], got {v}")
         if not (isinstance(self.resync_gap, int) and self.resync_gap >= 1):
             raise ValueError(f"resync_gap must be an integer >= 1 [ticks], got {self.resync_gap!r}")
+        if not (isinstance(self.stale_rejoin, int) and self.stale_rejoin >= 1):
+            raise ValueError(f"stale_rejoin must be an integer >= 1 [observations], got {self.stale_rejoin!r}")
         v = self.plant_return_timeout
         if v is not None and not (math.isfinite(v) and v > 0):
             raise ValueError(f"plant_return_timeout must be > 0 [s] or None (unbounded), got {v}")
@@ -138,6 +154,8 @@ class ControllerService:
         self.duplicates = 0
         self.answered = 0
         self.resyncs = 0
+        self.rejoins = 0
+        self._stale_run = 0  # observations in a row older than the newest answered
         self.controller: DualStageController | None = None
         self.epoch = -1
         self.last_tick = -1
@@ -158,6 +176,7 @@ class ControllerService:
                 "fingerprint": self.fingerprint, "epoch": self.epoch, "last_tick": self.last_tick,
                 "answered": self.answered, "rejected": self.rejected.total, "stale": self.stale,
                 "duplicates": self.duplicates, "resyncs": self.resyncs, "resync_gap": self.opt.resync_gap,
+                "rejoins": self.rejoins,
                 "running": self.controller is not None, "plant_present": self.plant.alive.is_set(),
                 "counters": self.counters(), "solvers": ["proxsuite", "piqp", "exact"],
                 "rejected_by_reason": dict(self.rejected.by_reason),
@@ -317,8 +336,17 @@ class ControllerService:
         if h.epoch > self.epoch or self.controller is None:
             self._new_run(h.epoch, h.tick)
         elif h.epoch < self.epoch or h.tick < self.last_tick:
-            self.stale += 1
-            return
+            self._stale_run += 1
+            if self._stale_run < self.opt.stale_rejoin:
+                self.stale += 1
+                return
+            self.rejoins += 1
+            log.warning("%d observations in a row older than the newest answered (epoch %d, tick %d), the last at "
+                        "epoch %d, tick %d: that one was a stray ahead of the plant's stream; forgetting it and "
+                        "joining the stream (rejoin %d)", self._stale_run, self.epoch, self.last_tick, h.epoch,
+                        h.tick, self.rejoins)
+            self._forget_run()
+            self._new_run(h.epoch, h.tick)
         elif h.tick == self.last_tick:
             self.duplicates += 1
             if self._cached is not None:
@@ -326,6 +354,7 @@ class ControllerService:
             return
         elif h.tick - self.last_tick > self.opt.resync_gap:
             self._resync(h.tick)
+        self._stale_run = 0
         cmd, diag = self.controller.step(msg.observation)
         v = diag.to_vector()
         self._cached = codec.encode_command(cmd, v, self.rig, sim_time=h.sim_time, epoch=h.epoch)
@@ -382,6 +411,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--resync-gap", type=int, default=25,
                    help="an observation more than this many ticks after the last answered one (this controller "
                         "was frozen or cut off) makes a fresh controller join the running task [ticks] (default 25)")
+    p.add_argument("--stale-rejoin", type=int, default=3,
+                   help="after this many observations in a row older than the newest answered one, that one was "
+                        "a stray ahead of the plant's stream: forget it and join the stream [observations] "
+                        "(default 3)")
     p.add_argument("--serve", action="store_true", help="keep serving after the end of a run (next plant / reset)")
 
 
@@ -394,7 +427,7 @@ def main(args: argparse.Namespace) -> int:
     install()
     spec = build_spec(args)
     options = ControllerOptions(mode=args.mode, peer_timeout=args.peer_timeout, idle_timeout=args.idle_timeout,
-                                serve=args.serve, resync_gap=args.resync_gap,
+                                serve=args.serve, resync_gap=args.resync_gap, stale_rejoin=args.stale_rejoin,
                                 plant_return_timeout=args.plant_return_timeout)
     node = Node(args.rig, "controller", network_options(args))
     try:

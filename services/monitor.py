@@ -2,7 +2,9 @@
 
 Subscribes to ``fingergait/<rig>/*/telemetry`` through a bounded inbox (the newest samples
 win); the publishers use congestion control DROP, so any number of monitors, slow or
-frozen, never stall the loop. The plant's telemetry carries the diagnostics of the command
+frozen, never stall the loop. Not so ``--record`` of a lockstep run: it also subscribes to
+the observations and commands, which lockstep publishes with BLOCK (reliable), so a frozen
+recorder can stall the loop until its zenoh lease expires. The plant's telemetry carries the diagnostics of the command
 it applied plus its transport counters; the controller's (seen when the monitor is
 connected to the controller too) its own counters.
 
@@ -59,7 +61,16 @@ _S = _slices()
 
 
 def _num(x: float):
-    return float(x) if math.isfinite(x) else None
+    """``x`` as a float, ``None`` if it is not finite (or overflows)."""
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _int(x: float):
+    """``x`` as an int, ``None`` if it is not finite (the codec lets diagnostics and
+    counters carry NaN)."""
+    x = float(x)
+    return int(x) if math.isfinite(x) else None
 
 
 def view(msg: codec.TelemetryMessage, source: str) -> dict:
@@ -68,21 +79,25 @@ def view(msg: codec.TelemetryMessage, source: str) -> dict:
     d = msg.diag
     err = d[_S["pose_error"]]
     forces = d[_S["forces"]].reshape(4, 3)
-    mode = int(d[_S["mode"]][0])
+    mode = _int(d[_S["mode"]][0])
     h = msg.header
     t = msg.transport
+    with np.errstate(over="ignore", invalid="ignore"):  # huge entries give inf → None, not a warning
+        pos, ori = float(np.linalg.norm(err[:3])), float(np.linalg.norm(err[3:]))
+        f_norm = [float(np.linalg.norm(f)) for f in forces]
     return {
         "source": source,
-        "rig": h.rig, "epoch": h.epoch, "tick": h.tick, "t": h.sim_time, "latency_ms": (time.time() - h.wall_time) * 1e3,
+        "rig": h.rig, "epoch": h.epoch, "tick": h.tick, "t": h.sim_time,
+        "latency_ms": _num((time.time() - h.wall_time) * 1e3),
         "mode": Mode(mode).name.lower() if mode in Mode._value2member_map_ else str(mode),
-        "breaking": int(d[_S["breaking"]][0]), "Q": _num(d[_S["Q"]][0]), "qdot_rate": _num(d[_S["qdot_rate"]][0]),
-        "pos_err_m": _num(float(np.linalg.norm(err[:3]))), "ori_err_rad": _num(float(np.linalg.norm(err[3:]))),
-        "forces_n": [_num(float(np.linalg.norm(f))) for f in forces],
+        "breaking": _int(d[_S["breaking"]][0]), "Q": _num(d[_S["Q"]][0]), "qdot_rate": _num(d[_S["qdot_rate"]][0]),
+        "pos_err_m": _num(pos), "ori_err_rad": _num(ori),
+        "forces_n": [_num(x) for x in f_norm],
         "in_contact": [bool(x) for x in d[_S["in_contact"]]],
-        "compute_us": _num(d[_S["tick_s"]][0] * 1e6), "rtt_us": t["rtt_s"] * 1e6,
-        "late_ticks": int(t["late_ticks"]), "held_ticks": int(t["held_ticks"]),
-        "safe_hold_ticks": int(t["safe_hold_ticks"]), "rejected": int(t["rejected"]), "stale": int(t["stale"]),
-        "overruns": int(t["overruns"]), "transport": "realtime" if t["realtime"] else "lockstep",
+        "compute_us": _num(d[_S["tick_s"]][0] * 1e6), "rtt_us": _num(t["rtt_s"] * 1e6),
+        "late_ticks": _int(t["late_ticks"]), "held_ticks": _int(t["held_ticks"]),
+        "safe_hold_ticks": _int(t["safe_hold_ticks"]), "rejected": _int(t["rejected"]), "stale": _int(t["stale"]),
+        "overruns": _int(t["overruns"]), "transport": "realtime" if t["realtime"] else "lockstep",
     }
 
 
@@ -92,10 +107,11 @@ def line(v: dict) -> str:
     pos_mm = None if v["pos_err_m"] is None else v["pos_err_m"] * 1e3
     forces = " ".join(f(x, "4.1f") for x in v["forces_n"])
     return (f"{v['rig']} {v['source']:<10} {v['transport']:<8} t={v['t']:7.2f}s  {v['mode']:<8} "
-            f"brk={v['breaking']:>2}  Q={f(v['Q'], '.5f')}  Q̇*={f(v['qdot_rate'], '+.2e')}  "
+            f"brk={f(v['breaking'], '>2')}  Q={f(v['Q'], '.5f')}  Q̇*={f(v['qdot_rate'], '+.2e')}  "
             f"err={f(pos_mm, '.2f')}mm/{f(v['ori_err_rad'], '.3f')}rad  "
-            f"F=[{forces}]N  ctrl={f(v['compute_us'], '4.0f')}µs  rtt={v['rtt_us']:5.0f}µs  "
-            f"late={v['late_ticks']} hold={v['safe_hold_ticks']} rej={v['rejected']} stale={v['stale']}")
+            f"F=[{forces}]N  ctrl={f(v['compute_us'], '4.0f')}µs  rtt={f(v['rtt_us'], '5.0f')}µs  "
+            f"late={f(v['late_ticks'], 'd')} hold={f(v['safe_hold_ticks'], 'd')} rej={f(v['rejected'], 'd')} "
+            f"stale={f(v['stale'], 'd')}")
 
 
 class Monitor:

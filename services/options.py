@@ -112,7 +112,9 @@ def add_network_options(p: argparse.ArgumentParser, role: str, rig_default: str 
     p.add_argument("--rig", default=rig_default,
                    help=rig_help or f"rig name in key expressions (default {rig_default})")
     p.add_argument("--listen", action="append", metavar="ENDPOINT",
-                   help="zenoh endpoint to listen on (repeatable), e.g. tcp/0.0.0.0:7447"
+                   help="zenoh endpoint to listen on (repeatable), e.g. tcp/127.0.0.1:7447 (a plain tcp/ listener off "
+                        "loopback is logged as a warning; for other machines use a TLS profile, "
+                        "services/SECURITY.md)"
                         + (f" (default tcp/127.0.0.1:{DEFAULT_PORT})" if role == "listen" else ""))
     p.add_argument("--connect", action="append", metavar="ENDPOINT",
                    help="zenoh endpoint to connect to (repeatable), e.g. tcp/10.0.0.2:7447"

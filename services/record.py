@@ -206,7 +206,7 @@ class Recording:
         try:
             head, _ = codec.decode_header(payload)
             kind: Kind | None = head.kind
-            publish_ns = max(0, min(int(head.wall_time * 1e9), 2**64 - 1))
+            publish_ns = int(max(0.0, min(head.wall_time * 1e9, 2**64 - 1)))  # clamped as a float: 1e300 s is inf ns
         except CodecError:
             kind, publish_ns = None, log_ns
             self.undecodable += 1

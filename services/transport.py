@@ -15,7 +15,8 @@ Key expressions (``<rig>``: see :func:`stack.codec.check_rig`; payloads: :mod:`s
 
 Sessions are never opened with zenoh's defaults (which listen on all interfaces and scout
 by multicast): :func:`zenoh_config` builds peer mode with explicit endpoints, multicast and
-gossip scouting off, a connect timeout and a short lease. ``tls/`` (and ``quic/``) endpoints
+gossip scouting off, a connect timeout and a short lease (a ``--zenoh-config`` file keeps
+its own lease: zenoh's default is 10 s unless it sets one; the TLS profiles set 1 s). ``tls/`` (and ``quic/``) endpoints
 need their certificates in the configuration: use ``--zenoh-config`` with a profile of
 :mod:`services.security` (mutual TLS and access control; ``services/SECURITY.md``); a plain
 ``tcp/`` listener off loopback is logged as a warning. Peers do not forward for one

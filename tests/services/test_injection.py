@@ -27,8 +27,8 @@ Counting identities (a lockstep run, from the snapshot taken before injecting):
   which the plant has already applied);
 * controller: every valid observation is answered, a duplicate or stale, so ``stale +
   duplicates`` grows by the injected valid observations plus the plant's re-sends (0 on an
-  undisturbed run; with the controller's newest-by-arrival choice an injected old
-  observation queued behind a real one makes the real one stale and costs a re-send).
+  undisturbed run: the controller answers the newest valid observation by (epoch, tick),
+  so an injected old observation queued with a real one is the stale one).
 """
 
 from __future__ import annotations

@@ -19,3 +19,25 @@ def test_view_is_strict_json_and_the_line_shows_the_fields():
     assert np.isclose(v["rtt_us"], 300.0)
     text = line(v)
     assert "approach" in text and "late=2" in text and "rej=1" in text and "Q=—" in text
+
+
+def test_nan_and_huge_entries_are_null_not_a_crash():
+    """The codec lets diagnostics carry NaN, and any field huge finite values: the view
+    turns what is not a finite number into null (a monitor never dies on one message)."""
+    from stack.controller import DIAG_FIELDS
+
+    d = Diagnostics().to_vector()
+    start = 0
+    for name, n in DIAG_FIELDS:
+        if name in ("mode", "breaking"):
+            d[start] = np.nan
+        if name == "forces":
+            d[start:start + n] = 1e308  # finite, but their norms overflow
+        start += n
+    data = codec.encode_telemetry(d, {"rtt_s": 1e305, "late_ticks": 3}, "r", 5, 0.01)  # transport: finite only
+    v = view(codec.decode(data, "r"), "controller")
+    json.dumps(v, allow_nan=False)
+    assert v["breaking"] is None and v["mode"] == "None" and v["rtt_us"] is None
+    assert v["late_ticks"] == 3 and v["forces_n"] == [None] * 4
+    text = line(v)
+    assert "brk=—" in text and "rtt=—µs" in text and "late=3 " in text

@@ -106,6 +106,17 @@ def test_recording_channels_schemas_and_times(tmp_path):
     assert recording_metadata(path)["note"] == "x"
 
 
+def test_a_header_wall_time_beyond_the_mcap_range_is_clamped_not_a_crash(tmp_path):
+    """A valid message whose header wall time is finite but huge (1e300 s: inf ns) or
+    negative is recorded with its publish time clamped to MCAP's uint64 ns range."""
+    path = tmp_path / "r.mcap"
+    rec = Recording(path, "rec-t", {})
+    for k, wall in enumerate((1e300, -5.0, 1700000000.25)):
+        rec.write("fingergait/rec-t/plant/telemetry", _telemetry(k, wall=wall), 1000.0 + k)
+    assert rec.close(dropped=0)["messages"] == "3"
+    assert [m.publish_time for m in iter_recording(path)] == [2**64 - 1, 0, int(1700000000.25 * 1e9)]
+
+
 def test_remap_rewrites_only_the_rig_field_and_restamp_only_the_wall_time():
     data = _telemetry(4)
     new = remap_rig(data, "other-rig")
