@@ -257,7 +257,7 @@ def markdown(output: dict, mode: str, command: str) -> str:
 # --------------------------------------------------------------------------- main
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(
-        prog="bench.run", description=__doc__.split("\n")[0],
+        prog="fingergait bench" if sys.argv[1:2] == ["bench"] else "python -m bench.run", description=__doc__.split("\n")[0],
         epilog="Arguments after -- are passed to pytest (with --sweep / --load: to bench.sweep / bench.load).")
     p.add_argument("--quick", action="store_true",
                    help=f"smoke version ({QUICK['problems']} problems, {QUICK['duration']:g} s loops)")

@@ -652,7 +652,8 @@ def main(argv=None) -> int:
     p.add_argument("--transports", nargs="+", choices=TRANSPORTS, default=None)
     p.add_argument("--duration", type=float, default=None, help=f"simulated s per cell (default {DURATION_S:g})")
     p.add_argument("--out", type=Path, default=None,
-                   help="output prefix (default bench/results/sweep, or sweep-quick)")
+                   help="output prefix (default bench/results/sweep for the full sweep, sweep-quick for --quick, "
+                        "sweep-custom when --solvers / --rates / --transports / --duration pick a subset)")
     p.add_argument("--keep-runs", type=Path, default=None, metavar="DIR",
                    help="keep each cell's output folder and service logs under DIR (default: a temporary folder)")
     p.add_argument("--cell-timeout", type=float, default=None,
@@ -674,7 +675,9 @@ def main(argv=None) -> int:
                      preset["duration"] if args.duration is None else args.duration)
     except ValueError as exc:
         p.error(str(exc))
-    prefix = Path(args.out or RESULTS / ("sweep-quick" if args.quick else "sweep"))
+    # only the full preset replaces the committed results; a subset of it goes elsewhere
+    custom = any(v is not None for v in (args.solvers, args.rates, args.transports, args.duration))
+    prefix = Path(args.out or RESULTS / ("sweep-quick" if args.quick else "sweep-custom" if custom else "sweep"))
     json_path, md_path = prefix.with_suffix(".json"), prefix.with_suffix(".md")
     from bench.run import LoadSampler, machine_info
     from services.signals import Terminated, install

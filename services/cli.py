@@ -147,14 +147,25 @@ def build_spec(args: argparse.Namespace):
 
     scen: dict = {}
     if args.scenario is not None:
-        with open(args.scenario, "rb") as fh:
-            scen = tomllib.load(fh)
+        try:
+            with open(args.scenario, "rb") as fh:
+                scen = tomllib.load(fh)
+        except OSError as exc:
+            raise ConfigError(f"scenario {args.scenario}: {exc.strerror or exc}") from None
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"scenario {args.scenario}: invalid TOML: {exc}") from None
+        except RecursionError:  # tomllib parses nested arrays/tables recursively
+            raise ConfigError(f"scenario {args.scenario}: invalid TOML: nested too deeply") from None
     known = {"object", "radius", "height", "semi_axes", "mass", "friction", "omega", "lift", "duration",
              "gaits", "solver", "mass_error", "disturbance", "disturbance_direction", "disturbance_at",
              "disturbance_duration", "seed", "controller", "contact"}
     unknown = sorted(set(scen) - known)
     if unknown:
         raise ConfigError(f"scenario {args.scenario}: unknown key(s) {unknown}; valid: {sorted(known)}")
+    if "object" in scen and not isinstance(scen["object"], str):
+        raise ConfigError(f"scenario {args.scenario}: object must be a string, 'cylinder' or 'ellipsoid', got "
+                          f"{scen['object']!r}; size, mass and friction are top-level keys (radius, height, "
+                          "semi_axes, mass, friction)")
     cli = {
         "object": args.object, "radius": args.radius, "height": args.height,
         "semi_axes": tuple(args.semi_axes) if args.semi_axes else None, "mass": args.mass,
@@ -271,12 +282,32 @@ def _views_of(args: argparse.Namespace) -> int:
                  speed=args.video_speed, command=_command_line())
 
 
+def _check_outputs(args: argparse.Namespace) -> None:
+    """Before a run: its output folder can be written and the video settings are valid
+    (rather than finding out when the run is over)."""
+    import math
+    import os
+
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"--out {out}: cannot create the output folder: {exc.strerror or exc}") from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise ValueError(f"--out {out}: the output folder is not writable")
+    if not args.no_video:
+        for name, v in (("--video-fps", args.video_fps), ("--video-speed", args.video_speed)):
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v}")
+
+
 def _run(args: argparse.Namespace) -> int:
     from stack.experiment import run_experiment
 
     from .outputs import print_digest, write_run
 
     spec = build_spec(args)  # validate the options before starting any process
+    _check_outputs(args)
     if args.transport != "inproc":
         from .demo import run_pair
 
@@ -296,6 +327,7 @@ def _demo(args: argparse.Namespace) -> int:
     from .demo import run_pair
 
     spec = build_spec(args)
+    _check_outputs(args)
     code = run_pair(args, args.mode)
     if code == 0:
         _write_spec(Path(args.out), spec)
@@ -351,8 +383,14 @@ def _service(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, stream=sys.stderr,
                         format=f"%(asctime)s.%(msecs)03d {args.command}[%(process)d] %(levelname)s %(message)s",
                         datefmt="%H:%M:%S")
+    from .transport import TransportError
+
     module = importlib.import_module(f"services.{_SERVICES[args.command]}")
-    return module.main(args)
+    try:
+        return module.main(args)
+    except TransportError as exc:  # at start: a bad endpoint or zenoh config file, a port in use
+        print(f"fingergait {args.command}: {exc}", file=sys.stderr)
+        return 1
 
 
 def main(argv: list[str] | None = None) -> int:

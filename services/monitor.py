@@ -132,6 +132,8 @@ class Monitor:
         self.as_json = as_json
         self.period = 1.0 / rate if rate > 0 else 0.0
         self.out = out
+        isatty = getattr(out, "isatty", None)
+        self._tty = bool(isatty()) if isatty is not None else False
         self.recording = recording
         self.until_end = until_end
         self.linger = linger
@@ -170,19 +172,21 @@ class Monitor:
                 self.recording.flush()
                 next_flush = now + 1.0
             item = self.inbox.get(min(0.1, end - now))
-            if item is None:
-                if self._count == 0 and now - start > wait_timeout:
-                    raise ReceiveTimeout(f"no {what} on {self.key} within {wait_timeout:g} s; "
-                                         f"{self.node.hint('plant')}")
-                continue
-            self._handle(item)
-            if self._ended is not None:
-                end = min(end, time.monotonic() + self.linger)
-                self._ended = None
+            if item is not None:
+                self._handle(item)
+                if self._ended is not None:
+                    end = min(end, time.monotonic() + self.linger)
+                    self._ended = None
+            # checked whatever arrived: samples that are all rejected do not count as telemetry
+            if self._count == 0 and time.monotonic() - start > wait_timeout:
+                rejected = (f" ({self.rejected.total} rejected: {dict(self.rejected.by_reason)})"
+                            if self.rejected.total else "")
+                raise ReceiveTimeout(f"no {what} on {self.key} within {wait_timeout:g} s{rejected}; "
+                                     f"{self.node.hint('plant')}")
         if self.recording is not None:  # what the callbacks queued before the stop
             for item in self.inbox.drain(0):
                 self._handle(item)
-        if not self.as_json:
+        if not self.as_json and self._tty:
             self.out.write("\n")
         self.out.flush()
         if self._count == 0:
@@ -220,8 +224,11 @@ class Monitor:
         if self.as_json:
             self.out.write(json.dumps(v, allow_nan=False) + "\n")
             self.out.flush()
-        else:
+        elif self._tty:
             self.out.write("\r" + line(v) + "\x1b[K")
+            self.out.flush()
+        else:  # a pipe or a file: one plain line per shown sample, no terminal control codes
+            self.out.write(line(v) + "\n")
             self.out.flush()
 
 
@@ -248,6 +255,13 @@ def main(args: argparse.Namespace) -> int:
     from .signals import Terminated, install
 
     record = getattr(args, "record", None)
+    for name, v, ok in (("--duration", args.duration, lambda x: x is None or (math.isfinite(x) and x > 0)),
+                        ("--rate", args.rate, lambda x: math.isfinite(x) and x >= 0),
+                        ("--wait", args.wait, lambda x: math.isfinite(x) and x > 0),
+                        ("--linger", getattr(args, "linger", 1.0), lambda x: math.isfinite(x) and x >= 0)):
+        if not ok(v):
+            raise ValueError(f"{name} must be a finite number {'>= 0' if name in ('--rate', '--linger') else '> 0'}"
+                             f" [{'Hz' if name == '--rate' else 's'}], got {v}")
     if record is None and getattr(args, "until_end", False):
         raise ValueError("--until-end needs --record (the end-of-run event is not telemetry)")
     if record is not None and args.record_buffer < 1:

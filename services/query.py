@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 
@@ -29,6 +30,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     from .options import network_options
 
+    if not (math.isfinite(args.timeout) and 0 < args.timeout <= 3600):
+        raise ValueError(f"--timeout must be > 0 and <= 3600 [s], got {args.timeout}")
     node = Node(args.rig, f"query-{os.getpid()}", network_options(args))
     try:
         keys = node.keys

@@ -367,9 +367,16 @@ def frame_indices(t: np.ndarray, fps: float, speed: float = 1.0) -> np.ndarray:
 
 
 def render_frames(run_dir: Path, times, width: int = 640, height: int = 480) -> list[np.ndarray]:
-    """RGB frames (H, W, 3) uint8 of the run at the run times ``times`` [s] (this process)."""
+    """RGB frames (H, W, 3) uint8 of the run at the run times ``times`` [s] (this process);
+    a time outside the recorded ones is a ValueError."""
     summary, series = _load_run(run_dir)
     rp = Replay(summary, series, width, height)
+    if rp.t.size == 0:
+        raise ValueError(f"{run_dir}: no ticks recorded, nothing to render")
+    end = rp.t[-1] + (rp.t[-1] - rp.t[-2] if rp.t.size > 1 else 0.0)  # the end of the last tick
+    outside = [float(t) for t in times if not rp.t[0] - 1e-9 <= float(t) <= end + 1e-9]
+    if outside:
+        raise ValueError(f"{run_dir}: run time(s) {outside} outside the run's {rp.t[0]:g}–{end:g} s")
     r, _ = _open_renderer(rp.model, width, height)
     try:
         out = []

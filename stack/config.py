@@ -624,6 +624,8 @@ def load_config(path: str | Path) -> ControllerConfig:
     try:
         with open(path, "rb") as fh:
             data = tomllib.load(fh)
+    except OSError as exc:  # missing, a directory, not readable
+        raise ConfigError(f"{path}: {exc.strerror or exc}") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{path}: invalid TOML: {exc}") from None
     except RecursionError:  # tomllib parses nested arrays/tables recursively

@@ -41,3 +41,22 @@ def test_nan_and_huge_entries_are_null_not_a_crash():
     assert v["late_ticks"] == 3 and v["forces_n"] == [None] * 4
     text = line(v)
     assert "brk=—" in text and "rtt=—µs" in text and "late=3 " in text
+
+
+def test_the_live_line_is_plain_lines_into_a_pipe_and_one_refreshed_line_on_a_terminal():
+    import io
+
+    from services.monitor import Monitor
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    d = Diagnostics().to_vector()
+    v = view(codec.decode(codec.encode_telemetry(d, {"rtt_s": 3e-4}, "r", 5, 0.01), "r"), "plant")
+    for out, want in ((io.StringIO(), line(v) + "\n"), (Tty(), "\r" + line(v) + "\x1b[K")):
+        m = Monitor.__new__(Monitor)  # only what _show needs: no zenoh session
+        m.as_json, m.out, m.shown = False, out, 0
+        m._tty = bool(out.isatty())
+        m._show(v)
+        assert out.getvalue() == want

@@ -4,7 +4,6 @@ watching it sees the telemetry as JSON lines."""
 from __future__ import annotations
 
 import json
-import re
 
 import numpy as np
 
@@ -61,7 +60,8 @@ def test_realtime_run_holds_the_object_and_a_monitor_sees_it(spawn, tmp_path):
     ticks = [v["tick"] for v in plant_lines]
     assert ticks == sorted(ticks) and ticks[-1] > ticks[0]
     assert any(v["mode"] == "hold" for v in plant_lines)
-    # one refreshed line: "\r" + fields + erase-to-end (the pipe's text mode turns "\r" into "\n")
-    frames = [f.replace("\x1b[K", "") for f in re.split(r"[\r\n]+", live.stdout) if f.strip()]
+    # into a pipe: one plain line per shown sample (a terminal gets one refreshed line)
+    assert "\x1b[K" not in live.stdout
+    frames = [f for f in live.stdout.splitlines() if f.strip()]
     assert frames and all(f.startswith(f"{RIG} plant") for f in frames), live.stdout[-500:]
     assert "rtt=" in frames[-1] and "late=" in frames[-1]

@@ -101,3 +101,9 @@ def test_when_egl_fails_osmesa_is_tried_or_the_error_says_what_to_install(run_di
         assert r.returncode == 3, r.stderr
         assert "apt-get install -y libegl1" in r.stderr and "libosmesa6" in r.stderr
         assert not out.exists()
+
+
+def test_a_frame_outside_the_run_is_a_clear_error(run_dir):
+    for t in (-0.5, 1.5):
+        with pytest.raises(ValueError, match=r"outside the run's 0–1 s"):
+            video.render_frames(run_dir, [t], width=64, height=48)
