@@ -233,14 +233,13 @@ class ControllerService:
             idle = lost_since is not None or self.controller is None
             items = self.observations.drain(_IDLE_WAIT if idle else _RUN_WAIT)
             now = time.monotonic()
-            if items:
+            newest = self._newest_valid(items) if items else None
+            if newest is not None:  # only a valid observation counts as the plant's (not garbage traffic)
                 last_obs = now
                 if lost_since is not None:
                     log.info("observations again after %.1f s without a plant", now - lost_since)
                     lost_since = None
-                newest = self._newest_valid(items)
-                if newest is not None:
-                    self.handle(newest)
+                self.handle(newest)
                 continue
             if self.plant.gone.is_set():
                 if lost_since is None:

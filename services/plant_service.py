@@ -612,7 +612,7 @@ def main(args: argparse.Namespace) -> int:
         code = EXIT_SIGTERM if isinstance(exc, Terminated) else EXIT_SIGINT
         log.warning("interrupted (%s)", exc or "SIGINT")
         _abort(service, out)
-    except TransportError as exc:
+    except (TransportError, CodecError) as exc:  # CodecError: e.g. a non-finite observation to publish
         log.error("%s", exc)
         _abort(service, out)
     finally:

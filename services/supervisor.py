@@ -92,4 +92,7 @@ class Supervisor:
             except subprocess.TimeoutExpired:
                 log.warning("%s (pid %d) ignored SIGTERM for %.1f s: killing it", name, p.pid, grace)
                 p.kill()
-                p.wait(2.0)
+                try:
+                    p.wait(2.0)
+                except subprocess.TimeoutExpired:  # not reaped yet (e.g. in uninterruptible sleep)
+                    log.error("%s (pid %d) still there 2 s after SIGKILL", name, p.pid)

@@ -65,3 +65,9 @@ def test_bad_service_numbers(argv, words, capsys):
 def test_endpoints_that_cannot_be_used(argv, words, capsys):
     err = _fails(argv, capsys, code=1)
     assert err.startswith(f"fingergait {argv[0]}:") and words in err, err
+
+
+@pytest.mark.parametrize("opt, v", [("--wait", "-1"), ("--linger", "nan"), ("--speed", "0")])
+def test_bad_replay_numbers(tmp_path, opt, v, capsys):
+    err = _fails(["replay", str(tmp_path / "r.mcap"), opt, v], capsys)
+    assert f"{opt} must be" in err
