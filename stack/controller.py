@@ -764,7 +764,7 @@ class DualStageController:
                            and np.isfinite(self.f_prev).all())
         t_kin = time.perf_counter()
         diag.in_contact = c.in_contact.copy()
-        tau = kin.gravity.copy()
+        tau = kin.gravity.copy()  # N(q) for every finger, the breaking one too (eq. 9 has none: ours)
         n_contact = int(np.count_nonzero(c.in_contact))
         times = {"kinematics": t_kin - t_start, "quality": 0.0, "lp": 0.0, "qp": 0.0}
         diag.times = times
@@ -890,6 +890,11 @@ class DualStageController:
             times["lp"] = time.perf_counter() - t_lp0
         elif self.mode == Mode.GAIT:
             p_static = c.points[quality.OTHER_FINGERS[b]]  # the three static contacts
+            # J_b: the Jacobian of the fingertip sphere's point at the contact, for eq. (6)-(7)
+            # as for (8c) and (9). Our reading: the paper's "J(q_Ib)" does not say which point;
+            # the contact location on the object moves with the tip centre when the sphere
+            # slides, so this J differs from that by the rolling term −r (ω × n), in the
+            # tangential rows only ((8c) and the normal force of (9) are the same either way)
             a = c.jacobians[b].T @ c.normals[b]
             try:
                 coef = quality.quality_rate_coefficients(
@@ -947,6 +952,8 @@ class DualStageController:
         diag.desired = des
         self._desired_last = des
         diag.pose_error = e
+        # the integral of eq. (11) advances by control_dt per answered tick (a tick answered
+        # with the last command, see "Faults", does not advance it)
         W_des = self.impedance.desired_wrench(e, e_dot, cfg.control_dt, cfg.impedance.mass_estimate,
                                               des.acceleration, check=False)
         active = c.in_contact.copy()
