@@ -238,7 +238,23 @@ def main() -> int:
             except (OSError, ConfigError) as exc:
                 p.error(f"--config {a.config}: {exc}")
             overrides = config_overrides(base)
+            if "solver" in overrides:
+                p.error(f"--config {a.config} sets the solver; the rows' solvers are --solvers")
+        old_meta = None
+        if a.merge:  # refused before running anything
+            old_meta = json.loads(out_json.read_text())["_meta"]
+            if (old_meta["duration"], old_meta["solvers"]) != (a.duration, a.solvers):
+                p.error(f"--merge: {out_json} was run with --duration {old_meta['duration']} --solvers "
+                        f"{' '.join(old_meta['solvers'])}; run with the same")
+            if old_meta.get("config_overrides", {}) != overrides:
+                p.error(f"--merge: {out_json} was run with the controller configuration "
+                        f"{old_meta.get('config', 'of the defaults')} ({old_meta.get('config_overrides', {})}), "
+                        f"this run with {a.config or 'the defaults'} ({overrides}); run with the same")
         rows = [r for r in ROWS if not a.only or any(o in r[0] for o in a.only)]
+        if old_meta is not None:
+            unknown = [r[0] for r in rows if r[0] not in old_meta["rows"]]
+            if unknown:
+                p.error(f"--merge: rows {unknown} are not in {out_json}")
         jobs = [(*r, a.duration, base) for r in rows]
         extra_jobs = [(f"{r[0]} [{solver}]", {**r[1], "solver": solver}, r[2], r[3], a.duration, base)
                       for r in rows if "solver" not in r[1] for solver in a.solvers[1:]]
@@ -253,16 +269,6 @@ def main() -> int:
         if a.merge:
             old = json.loads(out_json.read_text())
             old_meta = old.pop("_meta")
-            if (old_meta["duration"], old_meta["solvers"]) != (a.duration, a.solvers):
-                p.error(f"--merge: {out_json} was run with --duration {old_meta['duration']} --solvers "
-                        f"{' '.join(old_meta['solvers'])}; run with the same")
-            if old_meta.get("config_overrides", {}) != overrides:
-                p.error(f"--merge: {out_json} was run with the controller configuration "
-                        f"{old_meta.get('config', 'of the defaults')} ({old_meta.get('config_overrides', {})}), "
-                        f"this run with {a.config or 'the defaults'} ({overrides}); run with the same")
-            unknown = [n for n in meta["rows"] if n not in old_meta["rows"]]
-            if unknown:
-                p.error(f"--merge: rows {unknown} are not in {out_json}")
             old_meta["reruns"] = [*old_meta.get("reruns", []),
                                   {"when": meta["when"], "jobs": a.jobs, "rows": meta["rows"]}]
             data, meta = {**old, **dict(all_results)}, old_meta

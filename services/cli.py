@@ -288,6 +288,10 @@ def _check_outputs(args: argparse.Namespace) -> None:
     import math
     import os
 
+    if not args.no_video:
+        for name, v in (("--video-fps", args.video_fps), ("--video-speed", args.video_speed)):
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v}")
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -295,10 +299,6 @@ def _check_outputs(args: argparse.Namespace) -> None:
         raise ValueError(f"--out {out}: cannot create the output folder: {exc.strerror or exc}") from None
     if not os.access(out, os.W_OK | os.X_OK):
         raise ValueError(f"--out {out}: the output folder is not writable")
-    if not args.no_video:
-        for name, v in (("--video-fps", args.video_fps), ("--video-speed", args.video_speed)):
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {v}")
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -22,7 +22,9 @@ Faults:
 * **A stray observation ahead of the stream** (a valid message with a far-future tick or
   another epoch: a faulty or forged publisher): it is answered like any newer one, and
   the plant's real observations then look old. After ``stale_rejoin`` (default 3) of
-  them in a row, with none newer in between, the service takes the stray for what it is,
+  them in a row that look like a live stream (the same epoch, later ticks or the same
+  tick re-sent ≥ 0.1 s later; a burst of copies of an old one, or old ticks out of order,
+  are only stale), with none newer in between, the service takes the stray for what it is,
   forgets the run and joins the stream at its current observation (a fresh controller,
   as above; counted in ``rejoins`` of the ``controller/config`` reply). In lockstep that
   costs the plant ``stale_rejoin`` − 1 re-sends (``resend_interval`` each), in realtime
@@ -81,6 +83,10 @@ log = logging.getLogger("fingergait.controller")
 _RUN_WAIT = 0.05
 #: Longest single wait while no run is going (no plant, or none yet) [s]: idle CPU stays ~0.
 _IDLE_WAIT = 0.1
+#: A stale observation of the same tick as the stale one before it counts toward
+#: ``stale_rejoin`` only this much later [s] (a lockstep re-send, ``resend_interval``
+#: 0.5 s by default; not a burst of copies).
+_RESEND_MIN = 0.1
 
 
 @dataclass(frozen=True)
@@ -96,10 +102,11 @@ class ControllerOptions:
         resync_gap: An observation more than this many ticks after the last answered one
             makes a fresh controller join the running task [ticks].
         stale_rejoin: After this many observations in a row that are all older (by epoch,
-            tick) than the newest one answered, that newest one is taken for a stray
-            (a faulty or forged message ahead of the plant's stream): the run is forgotten
-            and the controller joins the stream again [observations] (in lockstep the
-            plant re-publishes an unanswered observation every ``resend_interval``).
+            tick) than the newest one answered and look like a live stream (the same epoch,
+            later ticks, or the same tick re-sent ≥ 0.1 s later: in lockstep the plant
+            re-publishes an unanswered observation every ``resend_interval``), that newest
+            one is taken for a stray (a faulty or forged message ahead of the plant's
+            stream): the controller joins the stream again [observations].
         plant_return_timeout: How long a plant that went away is waited for (``None``:
             unbounded).
     """
@@ -155,7 +162,8 @@ class ControllerService:
         self.answered = 0
         self.resyncs = 0
         self.rejoins = 0
-        self._stale_run = 0  # observations in a row older than the newest answered
+        self._stale_run = 0  # observations in a row older than the newest answered (a live stream's)
+        self._stale_last: tuple[int, int, float] | None = None  # (epoch, tick, arrival) of the last stale one
         self.controller: DualStageController | None = None
         self.epoch = -1
         self.last_tick = -1
@@ -234,12 +242,13 @@ class ControllerService:
             items = self.observations.drain(_IDLE_WAIT if idle else _RUN_WAIT)
             now = time.monotonic()
             newest = self._newest_valid(items) if items else None
-            if newest is not None:  # only a valid observation counts as the plant's (not garbage traffic)
+            if newest is not None:
+                newest, arrival = newest  # only a valid observation counts as the plant's (not garbage traffic)
                 last_obs = now
                 if lost_since is not None:
                     log.info("observations again after %.1f s without a plant", now - lost_since)
                     lost_since = None
-                self.handle(newest)
+                self.handle(newest, arrival)
                 continue
             if self.plant.gone.is_set():
                 if lost_since is None:
@@ -321,31 +330,42 @@ class ControllerService:
         valid = []
         for item in items:
             try:
-                valid.append(codec.decode(item.payload, self.rig, Kind.OBSERVATION))
+                valid.append((codec.decode(item.payload, self.rig, Kind.OBSERVATION), item.arrival))
             except CodecError as exc:
                 self.rejected.add("observation", exc)
         if not valid:
             return None
         self.stale += len(valid) - 1
-        return max(valid, key=lambda m: (m.header.epoch, m.header.tick))  # the first of equal keys
+        return max(valid, key=lambda m: (m[0].header.epoch, m[0].header.tick))  # the first of equal keys
 
-    def handle(self, msg: codec.ObservationMessage) -> None:
-        """Answer one (decoded, valid) observation."""
+    def _streams_on(self, h, arrival: float) -> bool:
+        """Whether the stale observation ``h`` looks like the next one of a live stream
+        behind the newest answered: the first stale one, or one of the same epoch as the
+        stale one before it with a later tick, or with the same tick re-sent at least
+        :data:`_RESEND_MIN` later (lockstep re-sends). A burst of copies, or old ticks out
+        of order, does not."""
+        prev = self._stale_last
+        self._stale_last = (h.epoch, h.tick, arrival)
+        if prev is None:
+            return True
+        return h.epoch == prev[0] and (h.tick > prev[1] or (h.tick == prev[1] and arrival - prev[2] >= _RESEND_MIN))
+
+    def handle(self, msg: codec.ObservationMessage, arrival: float | None = None) -> None:
+        """Answer one (decoded, valid) observation that arrived at ``arrival``
+        (``time.monotonic()`` [s]; default: now)."""
         h = msg.header
+        if arrival is None:
+            arrival = time.monotonic()
         if h.epoch > self.epoch or self.controller is None:
             self._new_run(h.epoch, h.tick)
         elif h.epoch < self.epoch or h.tick < self.last_tick:
-            self._stale_run += 1
+            self.stale += 1
+            if self._streams_on(h, arrival):
+                self._stale_run += 1
             if self._stale_run < self.opt.stale_rejoin:
-                self.stale += 1
                 return
-            self.rejoins += 1
-            log.warning("%d observations in a row older than the newest answered (epoch %d, tick %d), the last at "
-                        "epoch %d, tick %d: that one was a stray ahead of the plant's stream; forgetting it and "
-                        "joining the stream (rejoin %d)", self._stale_run, self.epoch, self.last_tick, h.epoch,
-                        h.tick, self.rejoins)
-            self._forget_run()
-            self._new_run(h.epoch, h.tick)
+            self.stale -= 1  # answered below
+            self._rejoin(h)
         elif h.tick == self.last_tick:
             self.duplicates += 1
             if self._cached is not None:
@@ -353,7 +373,7 @@ class ControllerService:
             return
         elif h.tick - self.last_tick > self.opt.resync_gap:
             self._resync(h.tick)
-        self._stale_run = 0
+        self._stale_run, self._stale_last = 0, None
         cmd, diag = self.controller.step(msg.observation)
         v = diag.to_vector()
         self._cached = codec.encode_command(cmd, v, self.rig, sim_time=h.sim_time, epoch=h.epoch)
@@ -377,6 +397,21 @@ class ControllerService:
             self.resyncs += 1
             log.warning("joined run %d at tick %d (not from its start): resuming the running task (resync %d)",
                         epoch, tick, self.resyncs)
+
+    def _rejoin(self, h) -> None:
+        """The observations that look old are the plant's stream: the newest answered one
+        was a stray; a fresh controller joins the stream at ``h`` (the run's counters carry
+        over within one epoch)."""
+        self.rejoins += 1
+        log.warning("%d observations in a row older than the newest answered (epoch %d, tick %d), the last at epoch "
+                    "%d, tick %d: that one was a stray ahead of the plant's stream; forgetting it and joining the "
+                    "stream (rejoin %d)", self._stale_run, self.epoch, self.last_tick, h.epoch, h.tick, self.rejoins)
+        retired = Counter()
+        if h.epoch == self.epoch:
+            retired = self._retired + Counter({k: int(v) for k, v in self.controller.counters.items() if _is_count(v)})
+        self._forget_run()
+        self._new_run(h.epoch, h.tick)
+        self._retired = retired
 
     def _resync(self, tick: int) -> None:
         """A fresh controller joins the running task (the observation tick jumped)."""

@@ -89,7 +89,8 @@ def view(msg: codec.TelemetryMessage, source: str) -> dict:
         "source": source,
         "rig": h.rig, "epoch": h.epoch, "tick": h.tick, "t": h.sim_time,
         "latency_ms": _num((time.time() - h.wall_time) * 1e3),
-        "mode": Mode(mode).name.lower() if mode in Mode._value2member_map_ else str(mode),
+        "mode": (None if mode is None else Mode(mode).name.lower() if mode in Mode._value2member_map_
+                 else str(mode)),
         "breaking": _int(d[_S["breaking"]][0]), "Q": _num(d[_S["Q"]][0]), "qdot_rate": _num(d[_S["qdot_rate"]][0]),
         "pos_err_m": _num(pos), "ori_err_rad": _num(ori),
         "forces_n": [_num(x) for x in f_norm],
@@ -106,7 +107,7 @@ def line(v: dict) -> str:
     f = lambda x, fmt: "—" if x is None else format(x, fmt)  # noqa: E731
     pos_mm = None if v["pos_err_m"] is None else v["pos_err_m"] * 1e3
     forces = " ".join(f(x, "4.1f") for x in v["forces_n"])
-    return (f"{v['rig']} {v['source']:<10} {v['transport']:<8} t={v['t']:7.2f}s  {v['mode']:<8} "
+    return (f"{v['rig']} {v['source']:<10} {v['transport']:<8} t={v['t']:7.2f}s  {f(v['mode'], '<8')} "
             f"brk={f(v['breaking'], '>2')}  Q={f(v['Q'], '.5f')}  Q̇*={f(v['qdot_rate'], '+.2e')}  "
             f"err={f(pos_mm, '.2f')}mm/{f(v['ori_err_rad'], '.3f')}rad  "
             f"F=[{forces}]N  ctrl={f(v['compute_us'], '4.0f')}µs  rtt={f(v['rtt_us'], '5.0f')}µs  "

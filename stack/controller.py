@@ -416,8 +416,10 @@ def _contact_kernel(tip_rot, location, flags, force, threshold, last, tip_pos, o
             nu = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
             if nu > 0.0:
                 last[k, 0], last[k, 1], last[k, 2] = -(u0 / nu), -(u1 / nu), -(u2 / nu)
-            else:  # a zero tactile location: no normal this tick, the last one stands
+            elif nu == 0.0:  # a zero tactile location: no normal this tick, the last one stands
                 bad[k] = True
+            # NaN (a NaN tip rotation, a model fault): the last normal stands too, unflagged
+            # here; its NaN placement makes the finger limp (DualStageController._step)
         if math.isnan(last[k, 0]):
             d0, d1 = tip_pos[k, 0] - obj_pos[0], tip_pos[k, 1] - obj_pos[1]
             nd = max(math.sqrt(d0 * d0 + d1 * d1), 1e-9)
@@ -751,8 +753,8 @@ class DualStageController:
             broken = ~np.isfinite(c.jacobians).all(axis=(1, 2))
             c.in_contact &= ~broken
             # finite stand-ins for its point and normal (e.g. a NaN tip placement): it is in
-            # no contact and the quality's free finger (below), so neither is used, but the
-            # quality and force-QP helpers check every row
+            # no contact and the quality's free finger (below), so the control law uses
+            # neither, but the quality and force-QP helpers check every row
             c.points[broken] = self._obs_v[_OBS_SLICES["object_pos"]]
             c.normals[broken & ~np.isfinite(c.normals).all(axis=1)] = (0.0, 0.0, 1.0)
             self.counters["kinematics_faults"] += 1
@@ -1110,7 +1112,8 @@ class DualStageController:
 
     def _end_gait(self, t: float, kind: str, diag: Diagnostics, q: np.ndarray, c: _Contacts) -> None:
         b = self.breaking
-        q_end = self._quality(q, c, b).Q if c.in_contact.sum() >= 3 else float("nan")
+        holders = [k for k in range(4) if k != b]
+        q_end = self._quality(q, c, b).Q if c.in_contact[holders].all() else float("nan")  # a real triangle
         self.gait_log.append({"finger": b, "start": self.gait_since, "end": t, "kind": kind,
                               "Q_start": self._gait_q_start, "Q_end": q_end})
         if kind == "abort":

@@ -107,12 +107,25 @@ def test_merge_refuses_another_controller_configuration(tmp_path, monkeypatch, c
             "config_overrides": {"impedance": {"K": [200.0] * 3 + [10.0, 10.0, 2.5]}},
             "solvers": ["piqp", "proxsuite", "exact"]}
     out.with_suffix(".json").write_text(json.dumps({"_meta": meta, "cylinder, 90 s": _summary()}))
-    monkeypatch.setattr(reproduce, "_one", lambda args: (args[0], _summary()))
+    ran = []
+    monkeypatch.setattr(reproduce, "_one", lambda args: ran.append(args[0]) or (args[0], _summary()))
     monkeypatch.setattr(reproduce.mp, "Pool", _SerialPool)
     monkeypatch.setattr("sys.argv", ["reproduce.py", "--merge", "--only", "cylinder, 90 s", "--out", str(out)])
     with pytest.raises(SystemExit):
         reproduce.main()
     assert "was run with the controller configuration bench/configs/stiff.toml" in capsys.readouterr().err
+    assert ran == []  # refused before running any row
+
+
+def test_a_config_that_sets_the_solver_is_refused(tmp_path, monkeypatch, capsys):
+    import pytest
+
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('solver = "exact"\n')
+    monkeypatch.setattr("sys.argv", ["reproduce.py", "--config", str(cfg), "--out", str(tmp_path / "r.md")])
+    with pytest.raises(SystemExit):
+        reproduce.main()
+    assert "sets the solver; the rows' solvers are --solvers" in capsys.readouterr().err
 
 
 class _SerialPool:

@@ -42,7 +42,7 @@ def test_outputs_and_video_settings_are_checked_before_the_run(tmp_path, capsys)
         for v in ("0", "-1", "nan"):
             err = _fails(["run", "--duration", "60", "--out", str(tmp_path / "o"), opt, v], capsys)
             assert f"{opt} must be a finite number > 0" in err
-    assert not (tmp_path / "o" / "summary.json").exists()  # refused before running
+    assert not (tmp_path / "o").exists()  # refused before running, nothing created
 
 
 @pytest.mark.parametrize("argv, words", [

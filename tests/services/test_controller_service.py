@@ -75,6 +75,35 @@ def test_interleaved_old_observations_do_not_rejoin(service, observation):
     assert service.rejoins == 0 and service.answered == 4 * n and service.stale == 4 * n * (n - 1)
 
 
+def test_a_burst_of_copies_of_an_old_observation_stays_stale(service, observation):
+    """Old observations re-sent as a burst (copies of one, or old ticks out of order) are
+    not a live stream: stale, no rejoin, the run goes on."""
+    for k in range(50):
+        service.handle(_msg(observation, k), arrival=100.0 + 0.002 * k)
+    for k in (40, 40, 40, 40, 38, 36):
+        service.handle(_msg(observation, k), arrival=100.2)
+    assert service.rejoins == 0 and service.stale == 6 and service.last_tick == 49
+    service.handle(_msg(observation, 50), arrival=100.21)
+    assert service.answered == 51
+
+
+def test_lockstep_resends_after_a_stray_rejoin(service, observation):
+    """In lockstep the plant re-sends its unanswered observation every 0.5 s: the same
+    tick again, later: that is a live stream, and the run's counters carry over."""
+    for k in range(10):
+        service.handle(_msg(observation, k), arrival=10.0 + 0.002 * k)
+    service.controller.counters["lp_fail"] = 7  # a count of this run so far
+    service.handle(_msg(observation, 2**62), arrival=10.02)  # the stray, answered
+    n = service.opt.stale_rejoin
+    for i in range(n):
+        service.handle(_msg(observation, 10), arrival=10.03 + 0.5 * i)  # the real tick 10, re-sent
+    assert service.rejoins == 1 and service.stale == n - 1 and service.last_tick == 10
+    assert service.answered == 12  # 0-9, the stray, and tick 10 once it rejoined
+    assert service.counters()["lp_fail"] == 7  # carried over the resync and the rejoin, not reset
+    service.handle(_msg(observation, 10), arrival=11.6)
+    assert service.duplicates == 1  # answered from the cache: a duplicate, not stale
+
+
 def test_stale_rejoin_must_be_a_positive_integer():
     for bad in (0, -1, 1.5, "3"):
         with pytest.raises(ValueError, match="stale_rejoin must be an integer >= 1"):

@@ -37,7 +37,7 @@ def test_nan_and_huge_entries_are_null_not_a_crash():
     data = codec.encode_telemetry(d, {"rtt_s": 1e305, "late_ticks": 3}, "r", 5, 0.01)  # transport: finite only
     v = view(codec.decode(data, "r"), "controller")
     json.dumps(v, allow_nan=False)
-    assert v["breaking"] is None and v["mode"] == "None" and v["rtt_us"] is None
+    assert v["breaking"] is None and v["mode"] is None and v["rtt_us"] is None
     assert v["late_ticks"] == 3 and v["forces_n"] == [None] * 4
     text = line(v)
     assert "brk=—" in text and "rtt=—µs" in text and "late=3 " in text

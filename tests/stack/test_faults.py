@@ -276,6 +276,7 @@ def test_nan_jacobian_finger_goes_limp(which, what):
     c = loop.ctrl.counters
     assert c["kinematics_faults"] == 100
     assert c["math_faults"] == 0  # the quality and the force QP went on without that finger
+    assert c["tactile_faults"] == 0  # a model fault, not a tactile one
     assert c["gait_aborts"] == 1 and loop.events[1] == (pytest.approx(t0, abs=1e-9), "abort")
     w = loop.window(t0, t0 + 0.2)
     assert (w["faults"] & FAULT_BITS["kinematics_fault"]).all()
@@ -302,8 +303,9 @@ def test_a_zero_tactile_location_keeps_the_last_normal_and_the_grasp():
     normals = []
 
     def hook(lp, obs):
-        if t0 - EPS <= obs.t < t0 + 0.2 - EPS:
+        if t0 - EPS <= obs.t < t0 + 0.2 + EPS:  # before each faulty tick and after the last
             normals.append(lp.ctrl.last_normals[finger].copy())
+        if t0 - EPS <= obs.t < t0 + 0.2 - EPS:
             loc = np.array(obs.tactile.location, dtype=float)
             loc[finger] = 0.0
             return dataclasses.replace(obs, tactile=dataclasses.replace(obs.tactile, location=loc))
@@ -315,7 +317,8 @@ def test_a_zero_tactile_location_keeps_the_last_normal_and_the_grasp():
     flagged = (w["faults"] & FAULT_BITS["tactile_fault"]) != 0
     assert c["tactile_faults"] == int(flagged.sum()) >= 90  # it stays pressed: flagged on (almost) every tick
     assert c["math_faults"] == 0 and c["nonfinite_guards"] == 0
-    np.testing.assert_array_equal(normals[-1], normals[0])  # the normal did not move
+    assert len(normals) == 101
+    np.testing.assert_array_equal(normals[-1], normals[0])  # the normal did not move in the 100 faulty ticks
     assert np.isfinite(normals[0]).all()
     loop.assert_output_safe()
     _held(loop, t_gait, z0)
