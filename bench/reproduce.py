@@ -124,7 +124,8 @@ def render(meta: dict, results: list, extra: dict) -> str:
         f"parallel; {meta['when']}. Tick times are wall clock with the given number of runs sharing the cores "
         "(CPU-time p99 in brackets: the thread's own CPU time, so preemption is not in it); the controller's "
         "speed alone is measured in `bench/` (`fingergait bench`, `results/solvers.md`, `results/sweep.md`).",
-        "Command: `.venv/bin/python bench/reproduce.py`. Paper (Sec. 6.3): continuous rotation with gaits, "
+        f"Command: `.venv/bin/python bench/reproduce.py"
+        f"{' --config ' + meta['config'] + ' --out ' + meta.get('out', '...') if meta.get('config') else ''}`. Paper (Sec. 6.3): continuous rotation with gaits, "
         "< 90° without; max position error 5 mm, max orientation error 0.02 rad; Q̇ > 0 during gaits. "
         "How far this hand can turn the cylinder without gaits: `results/no_gait_limit.md`.",
         *([f"Controller configuration: `{meta['config']}` on top of the defaults (every row's own change on top "
@@ -265,7 +266,7 @@ def main() -> int:
         meta = {"duration": a.duration, "jobs": a.jobs, "solvers": a.solvers, "rows": [n for n, _ in results],
                 **machine_meta()}
         if a.config is not None:
-            meta["config"], meta["config_overrides"] = str(a.config), overrides
+            meta["config"], meta["config_overrides"], meta["out"] = str(a.config), overrides, str(a.out)
         if a.merge:
             old = json.loads(out_json.read_text())
             old_meta = old.pop("_meta")
