@@ -141,21 +141,13 @@ def _view_parsers(sub) -> None:
 
 def build_spec(args: argparse.Namespace):
     """Experiment spec from a scenario file and CLI options (CLI wins)."""
-    from stack.config import ConfigError, config_from_dict, load_config, spec_from_table
+    from stack.config import ConfigError, config_from_dict, load_config, read_toml, spec_from_table
     from stack.experiment import ExperimentSpec
     from stack.plant import ContactSpec, ObjectSpec
 
     scen: dict = {}
     if args.scenario is not None:
-        try:
-            with open(args.scenario, "rb") as fh:
-                scen = tomllib.load(fh)
-        except OSError as exc:
-            raise ConfigError(f"scenario {args.scenario}: {exc.strerror or exc}") from None
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-            raise ConfigError(f"scenario {args.scenario}: invalid TOML: {exc}") from None
-        except RecursionError:  # tomllib parses nested arrays/tables recursively
-            raise ConfigError(f"scenario {args.scenario}: invalid TOML: nested too deeply") from None
+        scen = read_toml(args.scenario, "scenario")
     known = {"object", "radius", "height", "semi_axes", "mass", "friction", "omega", "lift", "duration",
              "gaits", "solver", "mass_error", "disturbance", "disturbance_direction", "disturbance_at",
              "disturbance_duration", "seed", "controller", "contact"}
@@ -285,13 +277,13 @@ def _views_of(args: argparse.Namespace) -> int:
 def _check_outputs(args: argparse.Namespace) -> None:
     """Before a run: its output folder can be written and the video settings are valid
     (rather than finding out when the run is over)."""
-    import math
     import os
 
+    from .options import check_number
+
     if not args.no_video:
-        for name, v in (("--video-fps", args.video_fps), ("--video-speed", args.video_speed)):
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {v}")
+        check_number("--video-fps", args.video_fps)
+        check_number("--video-speed", args.video_speed)
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)

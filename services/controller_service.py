@@ -398,6 +398,10 @@ class ControllerService:
             log.warning("joined run %d at tick %d (not from its start): resuming the running task (resync %d)",
                         epoch, tick, self.resyncs)
 
+    def _controller_counts(self) -> dict[str, int]:
+        """The integer counters of the current controller (retired when it is replaced)."""
+        return {k: int(v) for k, v in self.controller.counters.items() if _is_count(v)}
+
     def _rejoin(self, h) -> None:
         """The observations that look old are the plant's stream: the newest answered one
         was a stray; a fresh controller joins the stream at ``h`` (the run's counters carry
@@ -406,9 +410,7 @@ class ControllerService:
         log.warning("%d observations in a row older than the newest answered (epoch %d, tick %d), the last at epoch "
                     "%d, tick %d: that one was a stray ahead of the plant's stream; forgetting it and joining the "
                     "stream (rejoin %d)", self._stale_run, self.epoch, self.last_tick, h.epoch, h.tick, self.rejoins)
-        retired = Counter()
-        if h.epoch == self.epoch:
-            retired = self._retired + Counter({k: int(v) for k, v in self.controller.counters.items() if _is_count(v)})
+        retired = self._retired + Counter(self._controller_counts()) if h.epoch == self.epoch else Counter()
         self._forget_run()
         self._new_run(h.epoch, h.tick)
         self._retired = retired
@@ -416,7 +418,7 @@ class ControllerService:
     def _resync(self, tick: int) -> None:
         """A fresh controller joins the running task (the observation tick jumped)."""
         gap = tick - self.last_tick
-        self._retired.update({k: int(v) for k, v in self.controller.counters.items() if _is_count(v)})
+        self._retired.update(self._controller_counts())
         self.controller = DualStageController(dataclasses.replace(self.config, solver=self.solver), self.model)
         self.controller.join()
         self.resyncs += 1

@@ -252,17 +252,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     """Entry point of ``fingergait monitor`` (exit code)."""
-    from .options import network_options
+    from .options import check_number, network_options
     from .signals import Terminated, install
 
     record = getattr(args, "record", None)
-    for name, v, ok in (("--duration", args.duration, lambda x: x is None or (math.isfinite(x) and x > 0)),
-                        ("--rate", args.rate, lambda x: math.isfinite(x) and x >= 0),
-                        ("--wait", args.wait, lambda x: math.isfinite(x) and x > 0),
-                        ("--linger", getattr(args, "linger", 1.0), lambda x: math.isfinite(x) and x >= 0)):
-        if not ok(v):
-            raise ValueError(f"{name} must be a finite number {'>= 0' if name in ('--rate', '--linger') else '> 0'}"
-                             f" [{'Hz' if name == '--rate' else 's'}], got {v}")
+    if args.duration is not None:
+        check_number("--duration", args.duration, unit="s")
+    check_number("--rate", args.rate, zero_ok=True, unit="Hz")
+    check_number("--wait", args.wait, unit="s")
+    check_number("--linger", args.linger, zero_ok=True, unit="s")
     if record is None and getattr(args, "until_end", False):
         raise ValueError("--until-end needs --record (the end-of-run event is not telemetry)")
     if record is not None and args.record_buffer < 1:

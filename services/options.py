@@ -13,6 +13,7 @@ does not import zenoh.
 from __future__ import annotations
 
 import argparse
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -146,3 +147,11 @@ def spec_fingerprint(spec) -> str:
 
     text = json.dumps(dataclasses.asdict(spec), sort_keys=True, default=str)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
+
+
+def check_number(name: str, value: float, *, zero_ok: bool = False, unit: str | None = None) -> None:
+    """A command-line number that must be finite and > 0 (``zero_ok``: ≥ 0); else a
+    ValueError naming the option (``unit``: shown in brackets)."""
+    if not (math.isfinite(value) and (value >= 0 if zero_ok else value > 0)):
+        raise ValueError(f"{name} must be a finite number {'>= 0' if zero_ok else '> 0'}"
+                         + (f" [{unit}]" if unit else "") + f", got {value}")

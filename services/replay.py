@@ -199,14 +199,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     """Entry point of ``fingergait replay`` (exit code)."""
-    from .options import network_options
+    from .options import check_number, network_options
     from .signals import EXIT_SIGINT, EXIT_SIGTERM, Terminated, install
 
     for name, v in (("--wait", args.wait), ("--linger", args.linger)):
         if not (math.isfinite(v) and 0 <= v <= 3600):
             raise ValueError(f"{name} must be >= 0 and <= 3600 [s], got {v}")
-    if not args.as_fast_as_possible and not (math.isfinite(args.speed) and args.speed > 0):
-        raise ValueError(f"--speed must be a finite number > 0, got {args.speed}")
+    if not args.as_fast_as_possible:
+        check_number("--speed", args.speed)
     install()
     path = Path(args.file)
     if not path.is_file():

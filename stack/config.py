@@ -619,15 +619,21 @@ def config_from_dict(data: dict, base: ControllerConfig | None = None) -> Contro
     return _build(ControllerConfig, merge(merged, data), "")
 
 
-def load_config(path: str | Path) -> ControllerConfig:
-    """Read a TOML controller configuration file (see :class:`ControllerConfig`)."""
+def read_toml(path: str | Path, what: str = "") -> dict:
+    """The table of a TOML file; a file that cannot be read or parsed is a
+    :class:`ConfigError` naming it (``what``: a prefix, e.g. ``"scenario"``)."""
+    name = f"{what} {path}" if what else str(path)
     try:
         with open(path, "rb") as fh:
-            data = tomllib.load(fh)
+            return tomllib.load(fh)
     except OSError as exc:  # missing, a directory, not readable
-        raise ConfigError(f"{path}: {exc.strerror or exc}") from None
+        raise ConfigError(f"{name}: {exc.strerror or exc}") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: invalid TOML: {exc}") from None
+        raise ConfigError(f"{name}: invalid TOML: {exc}") from None
     except RecursionError:  # tomllib parses nested arrays/tables recursively
-        raise ConfigError(f"{path}: invalid TOML: nested too deeply") from None
-    return config_from_dict(data)
+        raise ConfigError(f"{name}: invalid TOML: nested too deeply") from None
+
+
+def load_config(path: str | Path) -> ControllerConfig:
+    """Read a TOML controller configuration file (see :class:`ControllerConfig`)."""
+    return config_from_dict(read_toml(path))

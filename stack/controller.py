@@ -1112,8 +1112,8 @@ class DualStageController:
 
     def _end_gait(self, t: float, kind: str, diag: Diagnostics, q: np.ndarray, c: _Contacts) -> None:
         b = self.breaking
-        holders = [k for k in range(4) if k != b]
-        q_end = self._quality(q, c, b).Q if c.in_contact[holders].all() else float("nan")  # a real triangle
+        q_end = (self._quality(q, c, b).Q if c.in_contact[quality.OTHER_FINGERS[b]].all()  # a real triangle
+                 else float("nan"))
         self.gait_log.append({"finger": b, "start": self.gait_since, "end": t, "kind": kind,
                               "Q_start": self._gait_q_start, "Q_end": q_end})
         if kind == "abort":
