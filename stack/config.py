@@ -269,6 +269,11 @@ class GaitConfig:
             18 gaits started at 0.43–0.72 N·m and held; two started at 1.40 and 1.42 N·m
             (holder forces 15–16 N, four times the grasp's), saturated at 2 N·m within
             70 ms, and the second one dropped the object (yaw error 0.11 rad in 0.2 s).
+            Hence 0.6 (1.2 N·m), not 0.5: the 0.7 kg ellipsoid 20 % smaller needs 1.1–1.2
+            N·m on its fourth finger's start. With 0.5 that start was taken back every
+            time and the next-best finger gaited instead, four times in a row; the hand
+            wound up and, with friction 1.2, dropped the object at 18 s (piqp and exact).
+            With 0.6 it starts at 1.12 N·m and holds (7.61 rad, no start taken back).
         start_retry_after: How long a finger whose gait was not started may not start
             one [s].
         track_position_error, track_orientation_error, track_velocity_error: Ours, not
@@ -317,7 +322,7 @@ class GaitConfig:
     reacquire_progress: float = spec_field(0.001, POSITIVE)
     reacquire_return_gain: float = spec_field(10.0, POSITIVE)
     reacquire_return_time: float = spec_field(1.0, POSITIVE)
-    start_torque_fraction: float = spec_field(0.5, Range(0.0, 1.0, hi_closed=True))
+    start_torque_fraction: float = spec_field(0.6, Range(0.0, 1.0, hi_closed=True))
     start_retry_after: float = spec_field(0.2, NON_NEGATIVE)
     track_position_error: float = spec_field(0.01, POSITIVE)
     track_orientation_error: float = spec_field(0.05, POSITIVE)
