@@ -1,6 +1,6 @@
 """Robustness corners: the issue's ranges combined, not one at a time.
 
-    .venv/bin/python -m bench.corners                  # 2 objects × 2 sizes × 2 masses × 2 frictions, 40 s (≈ 6 min)
+    .venv/bin/python -m bench.corners                  # 2 objects × 2 sizes × 2 masses × 2 frictions, 40 s (≈ 3 min; 3 solvers ≈ 9 min)
     .venv/bin/python -m bench.corners --objects ellipsoid --sizes 0.8 --masses 0.7 --frictions 1.2
     .venv/bin/python -m bench.corners --solvers piqp exact --config bench/configs/stiff.toml --out /tmp/c.md
     .venv/bin/python -m bench.corners --render-only    # rewrite the Markdown from the JSON
@@ -30,6 +30,7 @@ import itertools
 import json
 import math
 import multiprocessing as mp
+import sys
 import time
 from pathlib import Path
 
@@ -108,7 +109,8 @@ def render(meta: dict, results: dict) -> str:
     lines = [
         f"# Robustness corners ({meta['duration']:g} s runs)", "",
         f"Machine: {meta['machine']}, {meta['cores']} cores, Python {meta['python']}; {meta['jobs']} runs in "
-        f"parallel; {meta['when']}. Command: `.venv/bin/python -m bench.corners` (module doc: what a cell is).{cfg}",
+        f"parallel; {meta['when']}. Command: `{meta.get('command', '.venv/bin/python -m bench.corners')}` (module "
+        f"doc: what a cell is).{cfg}",
         "Every combination of the object sizes (×: the cylinder's radius, the ellipsoid's semi-axes), masses and "
         "frictions; the default task otherwise (lift 11 mm, rotate at 0.2 rad/s with gaits). Errors: maxima after "
         "settling. 'Deferred': gait starts taken back because the holders would need more than "
@@ -177,6 +179,7 @@ def main(argv: list[str] | None = None) -> int:
             done = pool.map(run_cell, cells)
         data = dict(done)
         meta = {"duration": a.duration, "jobs": a.jobs, "solvers": solvers, "cells": [n for n, _ in done],
+                "command": " ".join([".venv/bin/python -m bench.corners", *(argv if argv is not None else sys.argv[1:])]),
                 **machine_meta()}
         if a.config is not None:
             meta["config"], meta["config_overrides"] = str(a.config), overrides

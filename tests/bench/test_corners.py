@@ -25,6 +25,7 @@ def test_cell_is_the_run_its_name_says(tiny):
     _, data = tiny
     meta = data["_meta"]
     assert meta["cells"] == ["ellipsoid ×0.8, 0.7 kg, μ 1.2, piqp"]
+    assert meta["command"].startswith(".venv/bin/python -m bench.corners --objects ellipsoid --sizes 0.8 ")
     s = data[meta["cells"][0]]
     assert s["cell"] == {"object": "ellipsoid", "size": 0.8, "mass_kg": 0.7, "friction": 1.2, "solver": "piqp"}
     spec = s["object_spec"]
@@ -42,6 +43,7 @@ def test_report_shows_the_summary(tiny):
     assert f"| {name} | held | {s['rotation_rad']:.2f} | {s['max_position_error_m'] * 1e3:.2f} |" in text
     # 2 s cannot turn 2π: the tally says so
     assert "Held 1 of 1; ≥ 2π rad in 0;" in text and "all targets in 0 of 1" in text
+    assert f"Command: `{data['_meta']['command']}`" in text
     out.write_text("")
     assert corners.main(["--render-only", "--out", str(out)]) == 0
     assert out.read_text() == text
