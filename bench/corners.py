@@ -34,8 +34,8 @@ import sys
 import time
 from pathlib import Path
 
-from bench.reproduce import config_overrides, fmt, machine_meta
-from stack.config import ConfigError, ControllerConfig, config_from_dict, load_config
+from bench.reproduce import base_config, fmt, machine_meta, read_results
+from stack.config import ConfigError, config_from_dict
 from stack.experiment import ExperimentSpec, run_experiment
 from stack.plant import ObjectSpec
 
@@ -145,10 +145,7 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     out_json = a.out.with_suffix(".json")
     if a.render_only:
-        if not out_json.is_file():
-            p.error(f"--render-only: {out_json} does not exist (run without --render-only first)")
-        data = json.loads(out_json.read_text())
-        meta = data.pop("_meta")
+        data, meta = read_results(p, out_json)
     else:
         if a.jobs < 1:
             p.error("--jobs must be >= 1")
@@ -157,15 +154,7 @@ def main(argv: list[str] | None = None) -> int:
         for opt, values in (("--sizes", a.sizes), ("--masses", a.masses), ("--frictions", a.frictions)):
             if not all(math.isfinite(v) and v > 0 for v in values):
                 p.error(f"{opt} must be finite and > 0, got {values}")
-        base, overrides = ControllerConfig(), {}
-        if a.config is not None:
-            try:
-                base = load_config(a.config)
-            except (OSError, ConfigError) as exc:
-                p.error(f"--config {a.config}: {exc}")
-            overrides = config_overrides(base)
-            if "solver" in overrides:
-                p.error(f"--config {a.config} sets the solver; the cells' solvers are --solvers")
+        base, overrides = base_config(p, a.config, "cells")
         solvers = list(dict.fromkeys(a.solvers))
         grid = list(itertools.product(dict.fromkeys(a.objects), dict.fromkeys(a.sizes), dict.fromkeys(a.masses),
                                       dict.fromkeys(a.frictions), solvers))

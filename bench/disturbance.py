@@ -38,7 +38,7 @@ import multiprocessing as mp
 import time
 from pathlib import Path
 
-from bench.reproduce import fmt, machine_meta
+from bench.reproduce import fmt, machine_meta, read_results
 from stack.config import config_from_dict
 from stack.experiment import (RECOVERED_HOLD_S, RECOVERED_ORIENTATION_RAD, RECOVERED_POSITION_M, ExperimentSpec,
                               direction_label, run_experiment)
@@ -182,10 +182,7 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     out_json = a.out.with_suffix(".json")
     if a.render_only:
-        if not out_json.is_file():
-            p.error(f"--render-only: {out_json} does not exist (run without --render-only first)")
-        data = json.loads(out_json.read_text())
-        meta = data.pop("_meta")
+        data, meta = read_results(p, out_json)
     else:
         if a.jobs < 1:
             p.error("--jobs must be >= 1")

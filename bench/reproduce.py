@@ -90,6 +90,35 @@ def config_overrides(config: ControllerConfig) -> dict:
     return diff(ours, default)
 
 
+def base_config(p: argparse.ArgumentParser, path: Path | None, what: str) -> tuple[ControllerConfig | None, dict]:
+    """The ``--config FILE`` under every run of a benchmark and what it changes
+    (:func:`config_overrides`); ``(None, {})`` without one. A file that cannot be read
+    or that sets the solver (the runs' solvers are ``--solvers``) is a usage error
+    naming it (``what``: "rows", "cells")."""
+    if path is None:
+        return None, {}
+    try:
+        base = load_config(path)
+    except (OSError, ConfigError) as exc:
+        p.error(f"--config {path}: {exc}")
+    overrides = config_overrides(base)
+    if "solver" in overrides:
+        p.error(f"--config {path} sets the solver; the {what}' solvers are --solvers")
+    return base, overrides
+
+
+def read_results(p: argparse.ArgumentParser, out_json: Path) -> tuple[dict, dict]:
+    """``--render-only``: the results (name → summary) and ``_meta`` of ``out_json``; a
+    usage error if the file is missing or has no ``_meta``."""
+    if not out_json.is_file():
+        p.error(f"--render-only: {out_json} does not exist (run without --render-only first)")
+    data = json.loads(out_json.read_text())
+    if "_meta" not in data:
+        p.error(f"--render-only: {out_json} has no '_meta' entry (written by an older version)")
+    meta = data.pop("_meta")
+    return data, meta
+
+
 def machine_meta() -> dict:
     """Where and when a results file was measured (machine, cores, Python, UTC time)."""
     return {"machine": platform.processor() or platform.machine(), "cores": mp.cpu_count(),
@@ -215,12 +244,7 @@ def main() -> int:
     out_json = a.out.with_suffix(".json")
     a.out.parent.mkdir(parents=True, exist_ok=True)
     if a.render_only:
-        if not out_json.is_file():
-            raise SystemExit(f"--render-only: {out_json} does not exist (run without --render-only first)")
-        data = json.loads(out_json.read_text())
-        if "_meta" not in data:
-            raise SystemExit(f"--render-only: {out_json} has no '_meta' entry (written by an older reproduce.py)")
-        meta = data.pop("_meta")
+        data, meta = read_results(p, out_json)
         names = meta["rows"]
         missing = [n for n in names if n not in data]
         if missing:
@@ -232,15 +256,7 @@ def main() -> int:
             p.error("--solvers needs at least one name")
         if a.merge and not (a.only and out_json.is_file()):
             p.error(f"--merge needs --only and an existing {out_json}")
-        base, overrides = None, {}
-        if a.config is not None:
-            try:
-                base = load_config(a.config)
-            except (OSError, ConfigError) as exc:
-                p.error(f"--config {a.config}: {exc}")
-            overrides = config_overrides(base)
-            if "solver" in overrides:
-                p.error(f"--config {a.config} sets the solver; the rows' solvers are --solvers")
+        base, overrides = base_config(p, a.config, "rows")
         old_meta = None
         if a.merge:  # refused before running anything
             old_meta = json.loads(out_json.read_text())["_meta"]

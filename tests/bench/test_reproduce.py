@@ -142,3 +142,29 @@ class _SerialPool:
 
     def map(self, fn, items):
         return [fn(x) for x in items]
+
+
+def test_render_only_refuses_a_missing_or_meta_less_json(tmp_path, monkeypatch, capsys):
+    import pytest
+
+    out = tmp_path / "r.md"
+    monkeypatch.setattr("sys.argv", ["reproduce.py", "--render-only", "--out", str(out)])
+    with pytest.raises(SystemExit) as exc:
+        reproduce.main()
+    assert exc.value.code == 2 and "r.json does not exist" in capsys.readouterr().err
+    out.with_suffix(".json").write_text('{"cyl": {}}')
+    with pytest.raises(SystemExit) as exc:
+        reproduce.main()
+    assert exc.value.code == 2 and "has no '_meta' entry" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_a_config_file_that_cannot_be_read_names_it(tmp_path, monkeypatch, capsys):
+    import pytest
+
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[impedance\n")
+    monkeypatch.setattr("sys.argv", ["reproduce.py", "--config", str(cfg), "--out", str(tmp_path / "r.md")])
+    with pytest.raises(SystemExit) as exc:
+        reproduce.main()
+    assert exc.value.code == 2 and f"--config {cfg}:" in capsys.readouterr().err
