@@ -9,10 +9,10 @@
 0.7 kg, friction 0.7 / 1.2). This runs every combination of them: each cell is one
 :func:`stack.experiment.run_experiment` (lockstep, one process) of the default task (lift
 11 mm, rotate at 0.2 rad/s with gaits) with the object's size scaled by ``--sizes`` (the
-cylinder's radius, the ellipsoid's three semi-axes; heights as the defaults), its mass and
+cylinder's radius, its height kept; the ellipsoid's three semi-axes), its mass and
 its friction set, and the controller's default configuration (or ``--config FILE``'s). The
 controller is told none of it but the mass (``impedance.mass_estimate``, as every row of
-the reproduction); its friction pyramids keep ``force.mu`` = 0.7.
+the reproduction); its friction pyramids keep ``force.mu`` (0.7 by default).
 
 Per cell, from the run's summary: held or dropped, the rotation, the largest position and
 orientation errors after settling, gaits, gait starts taken back (``gait_deferrals``), and
