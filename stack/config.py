@@ -350,6 +350,20 @@ class ForceConfig:
         f_min: Minimum normal force of every holding contact [N] (ours; 0 = paper).
         contact_threshold: Tactile normal force above which a finger counts as in
             contact [N].
+        sliding_feedforward: Ours, not in the paper, off by default: during a gait the
+            holders' force target is W_des minus the sliding finger's measured normal
+            push −f_n n_b (1-D tactile reading along its normal), low-pass filtered
+            with time constant ``sliding_feedforward_time`` [s] and reset at the gait's
+            start. The paper zeroes that finger's grasp-map columns (eq. 12) and leaves
+            its push to the impedance error. Measured (2026-12-18, piqp, 40 s): the
+            cylinder 2.9 mm (off: 3.7), the ellipsoid 3.4 mm (4.0), the 0.7 kg ellipsoid
+            3.4 mm / 5.9 mrad (4.3 / 7.9), the large ellipsoid at friction 1.2 4.8 mm
+            (5.3); but the 20 % larger ellipsoid's 90 s run waits wound up for 9.5 s and
+            turns 15.71 rad (off: 16.38), the push row 6.56 rad (6.94). Unfiltered (or
+            with its moment too) it follows every hop of the sliding finger (tactile
+            p50 0.1, p99 0.8 N): the 0.7 kg ellipsoid then reaches 28 mrad. See
+            ``bench/results/reproduction_feedforward.md``.
+        sliding_feedforward_time: Time constant of that filter [s].
     """
 
     alpha1: float = spec_field(0.01, POSITIVE)
@@ -358,6 +372,8 @@ class ForceConfig:
     mu: float = spec_field(0.7, POSITIVE)
     f_min: float = spec_field(1.0, NON_NEGATIVE)
     contact_threshold: float = spec_field(0.05, POSITIVE)
+    sliding_feedforward: bool = spec_field(False)
+    sliding_feedforward_time: float = spec_field(0.05, POSITIVE)
 
     def __post_init__(self) -> None:
         check_fields(self)

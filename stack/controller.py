@@ -482,6 +482,7 @@ class DualStageController:
         self.gait_since = 0.0
         self.qdot_des_prev = np.zeros(3)
         self.f_prev = np.zeros(12)
+        self._push_b = 0.0  # ForceConfig.sliding_feedforward: the sliding finger's filtered push [N]
         self._obs_v: np.ndarray | None = None  # this tick's _observation_vector
         self.last_normals = np.full((4, 3), np.nan)
         self.impedance.reset()
@@ -859,6 +860,7 @@ class DualStageController:
                     self.breaking = start
                     self.gait_since = obs.t
                     self.qdot_des_prev = np.zeros(3)
+                    self._push_b = 0.0
                     self._gait_q_start = q_start
                     self._lp_fail_run = 0
                     self.counters["gaits"] += 1
@@ -959,9 +961,18 @@ class DualStageController:
         W_des = self.impedance.desired_wrench(e, e_dot, cfg.control_dt, cfg.impedance.mass_estimate,
                                               des.acceleration, check=False)
         active = c.in_contact.copy()
+        W_hold = W_des  # what the holders carry
         if self.mode == Mode.GAIT:
             active[self.breaking] = False
-        f_star = self._forces(obs, c, active, W_des, diag)
+            if cfg.force.sliding_feedforward:
+                # ForceConfig.sliding_feedforward (ours): the holders also carry the force of
+                # the sliding finger's measured normal push, low-pass filtered (it hops)
+                b = self.breaking
+                f_n = float(c.force[b]) if c.in_contact[b] else 0.0
+                self._push_b += min(1.0, cfg.control_dt / cfg.force.sliding_feedforward_time) * (f_n - self._push_b)
+                W_hold = W_des.copy()
+                W_hold[:3] += self._push_b * c.normals[b]  # minus its force −f n_b on the object
+        f_star = self._forces(obs, c, active, W_hold, diag)
         if diag.gait_event == "start" and self._holders_overloaded(kin, c, f_star):
             b = self.breaking
             self._defer_gait(obs.t, diag)
