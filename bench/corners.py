@@ -35,7 +35,7 @@ import time
 from pathlib import Path
 
 from bench.reproduce import base_config, fmt, machine_meta, read_results
-from stack.config import ConfigError, config_from_dict
+from stack.config import config_from_dict
 from stack.experiment import ExperimentSpec, run_experiment
 from stack.plant import ObjectSpec
 
@@ -45,9 +45,9 @@ TARGET_ROTATION, TARGET_POSITION, TARGET_ORIENTATION = 2 * math.pi, 0.005, 0.02
 
 
 def scaled_object(shape: str, size: float, mass: float, friction: float) -> ObjectSpec:
-    """The default ``shape`` with its horizontal size (the cylinder's radius; all three
-    semi-axes of the ellipsoid, as the reproduction's ±20 % rows) scaled by ``size``, and
-    ``mass`` [kg], ``friction`` [1]."""
+    """The default ``shape`` with its size (the cylinder's radius, its height kept; all
+    three semi-axes of the ellipsoid, as the reproduction's ±20 % rows) scaled by ``size``,
+    and ``mass`` [kg], ``friction`` [1]."""
     base = ObjectSpec(shape=shape)
     if shape == "cylinder":
         return ObjectSpec(shape=shape, radius=base.radius * size, mass=mass, friction=friction)
@@ -122,10 +122,9 @@ def render(meta: dict, results: dict) -> str:
     ]
     lines += [_row(n, results[n]) for n in meta["cells"]]
     lines += ["", tally([results[n] for n in meta["cells"]])]
-    for solver in meta["solvers"]:
-        if len(meta["solvers"]) > 1:
-            lines += [f"- {solver}: " + tally([results[n] for n in meta["cells"]
-                                                if results[n]["cell"]["solver"] == solver])]
+    if len(meta["solvers"]) > 1:
+        lines += [f"- {solver}: " + tally([results[n] for n in meta["cells"] if results[n]["cell"]["solver"] == solver])
+                  for solver in meta["solvers"]]
     return "\n".join(lines) + "\n"
 
 
@@ -158,11 +157,6 @@ def main(argv: list[str] | None = None) -> int:
         solvers = list(dict.fromkeys(a.solvers))
         grid = list(itertools.product(dict.fromkeys(a.objects), dict.fromkeys(a.sizes), dict.fromkeys(a.masses),
                                       dict.fromkeys(a.frictions), solvers))
-        try:  # every cell's object is valid before anything runs (ObjectSpec checks its fields)
-            for shape, size, mass, friction, _ in grid:
-                scaled_object(shape, size, mass, friction)
-        except ConfigError as exc:
-            p.error(str(exc))
         cells = [(*g, a.duration, base) for g in grid]
         with mp.Pool(min(a.jobs, len(cells))) as pool:
             done = pool.map(run_cell, cells)

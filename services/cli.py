@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -415,7 +414,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command in _VIEWS:
             return _VIEWS[args.command](args)
         return _service(args)
-    except (ConfigError, ValueError, FileNotFoundError, tomllib.TOMLDecodeError) as exc:
+    except (ConfigError, ValueError, FileNotFoundError) as exc:  # tomllib.TOMLDecodeError is a ValueError
         print(f"fingergait: error: {exc}", file=sys.stderr)
         return 2
 
