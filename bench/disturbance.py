@@ -24,7 +24,9 @@ while the object is off track, but the desired motion goes on); ``no off-track g
 start check`` (``gait.start_torque_fraction = 1.0``: a gait is taken back only if its
 holders would need more than the whole effort limit); and, on request, ``stiff``: the
 translational gains of eq. (11) 4× the paper's (K = 200 N/m, B = 10 N·s/m, I = 200
-N/(m·s); the paper's K = 50 N/m lets a 4 N push move the object by 50-80 mm).
+N/(m·s); the paper's K = 50 N/m lets a 4 N push move the object by 50-80 mm), and
+``feedforward`` (``force.sliding_feedforward = true``: the holders also carry the sliding
+finger's filtered push during a gait, as ``bench/configs/feedforward.toml``).
 
 Cells run ``--jobs`` at a time in separate processes (default 2 = the cores here). Writes
 ``bench/results/disturbance.{md,json}`` (``--out``).
@@ -35,6 +37,7 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing as mp
+import sys
 import time
 from pathlib import Path
 
@@ -54,6 +57,7 @@ VARIANTS = {
     "no start check": {"gait": {"start_torque_fraction": 1.0}},
     "stiff": {"impedance": {"K": [200.0, 200.0, 200.0, 10.0, 10.0, 2.5], "B": [10.0, 10.0, 10.0, 0.1, 0.1, 0.025],
                             "I": [200.0, 200.0, 200.0, 1.0, 1.0, 0.25]}},
+    "feedforward": {"force": {"sliding_feedforward": True, "sliding_feedforward_time": 0.05}},
 }
 #: Push directions by command-line name (world frame; z is up, so ``z-`` pushes the object
 #: down). Names and table labels (``+x`` … ``-z``, :func:`stack.experiment.direction_label`)
@@ -117,7 +121,7 @@ def render(meta: dict, results: dict) -> str:
     lines = [
         f"# Push map ({meta['duration']:.0f} s runs, mass error {meta['mass_error']:.0%})", "",
         f"Machine: {meta['machine']}, {meta['cores']} cores, Python {meta['python']}; {meta['jobs']} runs in "
-        f"parallel; {meta['when']}. Command: `.venv/bin/python -m bench.disturbance` (module doc: what a cell is).",
+        f"parallel; {meta['when']}. Command: `{meta.get('command', '.venv/bin/python -m bench.disturbance')}` (module doc: what a cell is).",
         f"Each cell: the default task (0.5 kg, rotation 0.2 rad/s with gaits), the controller believing the mass "
         f"{meta['mass_error']:.0%} off, a push of F along world "
         f"{', '.join(direction_label(DIRECTIONS[d]) for d in meta.get('directions', ['x+']))} (z up) "
@@ -143,9 +147,11 @@ _VARIANT_NOTES = {
     "no pause": "`task.pause_off_track = false`: gaits are gated as by default, but the desired motion goes on "
                 "while the object is off track",
     "no start check": "`gait.start_torque_fraction = 1.0`: a gait is taken back only if its holders would need "
-                      "more than the whole effort limit; the default 0.5 takes it back above half",
+                      "more than the whole effort limit; the default 0.6 takes it back above 60 %",
     "stiff": "translational impedance 4× the paper's: `impedance.K` = 200 N/m, `B` = 10 N·s/m (the paper's damping ratio, "
              "B / (2 √(K m)) = 0.5 with the 0.5 kg object), `I` = 200 N/(m·s), rotation as the paper",
+    "feedforward": "`force.sliding_feedforward = true`: during a gait the holders also carry the sliding finger's "
+                   "measured normal push, low-pass filtered over 50 ms (`bench/configs/feedforward.toml`)",
     "no off-track gate": "`gait.track_position_error`, `track_orientation_error`, `track_velocity_error` = 1000: "
                          "never off track, gaits start and run whatever the tracking error and the desired motion "
                          "never pauses (the controller before the gate)",
@@ -200,6 +206,8 @@ def main(argv: list[str] | None = None) -> int:
         data = dict(done)
         meta = {"duration": a.duration, "mass_error": a.mass_error, "push_duration": a.push_duration,
                 "jobs": a.jobs, "variants": variants, "directions": directions, "cells": [n for n, _ in done],
+                "command": " ".join([".venv/bin/python -m bench.disturbance",
+                                     *(argv if argv is not None else sys.argv[1:])]),
                 **machine_meta()}
         a.out.parent.mkdir(parents=True, exist_ok=True)
         out_json.write_text(json.dumps({"_meta": meta, **data}, indent=1, default=float) + "\n")

@@ -8,6 +8,7 @@ import json
 import pytest
 
 from bench import disturbance as dist
+from stack.config import config_from_dict
 
 
 @pytest.fixture(scope="module")
@@ -27,6 +28,7 @@ def test_cells_are_the_runs_their_names_say(tiny):
     meta = data["_meta"]
     assert meta["cells"] == ["cylinder, 2 N at 2 s", "cylinder, 2 N at 2 s [no start check]"]
     assert meta["variants"] == ["default", "no start check"]
+    assert meta["command"].startswith(".venv/bin/python -m bench.disturbance --objects cylinder --forces 2 ")
     plain, ablated = data[meta["cells"][0]], data[meta["cells"][1]]
     for s, variant in ((plain, "default"), (ablated, "no start check")):
         assert s["cell"] == {"object": "cylinder", "force_n": 2.0, "at_s": 2.0, "direction": "+x",
@@ -47,10 +49,18 @@ def test_report_shows_the_summaries(tiny):
     assert "| cylinder, 2 N at 2 s | held" in text
     assert f"| {s['push']['max_position_error_m'] * 1e3:.1f} |" in text
     assert text.count("Held ") == 2  # one tally per table
+    assert f"Command: `{meta['command']}`" in text
     # --render-only rewrites the same text from the JSON
     out.write_text("")
     assert dist.main(["--render-only", "--out", str(out)]) == 0
     assert out.read_text() == text
+
+
+def test_every_variant_is_a_valid_controller_configuration():
+    for name, overrides in dist.VARIANTS.items():
+        config_from_dict(overrides)  # raises on an unknown or bad field
+        assert name == "default" or name in dist._VARIANT_NOTES
+    assert config_from_dict(dist.VARIANTS["feedforward"]).force.sliding_feedforward
 
 
 @pytest.mark.parametrize("argv, message", [
