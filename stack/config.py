@@ -195,7 +195,10 @@ class GaitConfig:
         qdot_max: Joint velocity upper bound (8b) [rad/s].
         sigma: Per-tick change bound of the planned velocity (8d) [rad/s].
         delta: Termination threshold on Q̇ (Sec. 4.2) [1/s].
-        q_thres_fraction: q_thres = fraction·(q_max − q_min) for the c weights of eq. 7.
+        q_thres_fraction: q_thres = fraction·(q_max − q_min) for the c weights of eq. 7
+            (Sec. 6.2 prints "q̇_thres = 0.25(q̇_max − q̇_min)", with the velocity bounds;
+            q_thres is compared with joint angles in eq. 7's weights, so we read it as a
+            fraction of the joint range).
         kv: Velocity gain K_v of eq. 9 (diagonal) [N·m·s/rad].
         kf: Force gain K_f of eq. 9 (diagonal) [1].
         f_des: Desired normal force of the sliding finger in eq. 9 [N].
@@ -216,7 +219,8 @@ class GaitConfig:
         reacquire_speed: Fingertip speed while re-acquiring [m/s]. Measured on the
             ellipsoid row with mass error and push of ``bench/reproduce.py`` (piqp): 0.02
             and 0.05 m/s both hold it (7.61 rad, 9.7 mrad; 2 and 4 one-tick episodes with
-            < 3 contacts). Before the funnel below and the gait-start check, 0.05 m/s
+            < 3 contacts; measured before ``TaskConfig.pause_off_track``, which now costs
+            that row its time off track: 6.94 rad, no contact loss). Before the funnel below and the gait-start check, 0.05 m/s
             dropped it at 28 s (a gait start that overloaded the holders) and, with the
             check, lost tracking at 39.5 s (a distal link on the object, see
             ``reacquire_funnel``).
@@ -242,8 +246,9 @@ class GaitConfig:
             link onto the object for the remaining 23 s (the gait never ended; the hand
             stayed wound for 25.7 s, 6.48 rad in 60 s). With the return: touching again
             after 0.8 s (piqp, proxsuite; 1 return) and 3.0 s (exact; 3 returns),
-            9.84–10.54 rad, wound 5.3–8.8 s, held with all three (``bench/reproduce.py``, last row); in
-            90 s runs (mass 0.5 / 0.49 kg × the three solvers) 6 of 6 held, 15.01–16.33 rad
+            9.84–10.54 rad, wound 5.3–8.8 s, held with all three (``bench/reproduce.py``, last row,
+            before the gait-end fix of 2026-12-18; since then that row needs no re-acquire:
+            10.90 rad, wound 3.5 s); in 90 s runs (mass 0.5 / 0.49 kg × the three solvers) 6 of 6 held, 15.01–16.33 rad
             (before: 4 of 6 stuck for their last 55 s, 2 dropped). Returning to the touching
             posture itself (not pressed in) took 4.8–5.1 s (4 returns, j2 blocked 2° short
             by the link), 9.46–9.68 rad; a return gain of 2 /s (0.2 N·m/rad with eq. (9)'s
@@ -262,8 +267,10 @@ class GaitConfig:
             within 0.02 rad); then the Cartesian re-acquire starts again from there.
         start_torque_fraction: Ours, not in the paper: a gait starts only if, on its first
             tick, the force QP (eq. 12) without the breaking finger gives every holding
-            joint |τ| ≤ this fraction of its effort limit (URDF, 2 N·m); otherwise the
-            gait is not started (fault bit ``gait_deferred``) and that finger may not
+            joint |τ| ≤ this fraction of its effort limit (URDF, 2 N·m); otherwise, or if
+            that QP is not solved, the gait is not started (fault bit ``gait_deferred``;
+            the tick's force QP is solved again with four holders, and only that solve
+            counts toward ``FaultConfig.qp_fail_hold_ticks``) and that finger may not
             start one for ``start_retry_after`` (another may, the next tick). Measured on
             the ellipsoid with mass error and push (``reacquire_speed = 0.05``, piqp):
             18 gaits started at 0.43–0.72 N·m and held; two started at 1.40 and 1.42 N·m
@@ -355,14 +362,17 @@ class ForceConfig:
             push −f_n n_b (1-D tactile reading along its normal), low-pass filtered
             with time constant ``sliding_feedforward_time`` [s] and reset at the gait's
             start. The paper zeroes that finger's grasp-map columns (eq. 12) and leaves
-            its push to the impedance error. Measured (2026-12-18, piqp, 40 s): the
-            cylinder 2.9 mm (off: 3.7), the ellipsoid 3.4 mm (4.0), the 0.7 kg ellipsoid
-            3.4 mm / 5.9 mrad (4.3 / 7.9), the large ellipsoid at friction 1.2 4.8 mm
-            (5.3); but the 20 % larger ellipsoid's 90 s run waits wound up for 9.5 s and
-            turns 15.71 rad (off: 16.38), the push row 6.56 rad (6.94). Unfiltered (or
-            with its moment too) it follows every hop of the sliding finger (tactile
-            p50 0.1, p99 0.8 N): the 0.7 kg ellipsoid then reaches 28 mrad. See
-            ``bench/results/reproduction_feedforward.md``.
+            its push to the impedance error. Measured (2026-12-18, piqp, 40 s;
+            ``bench/results/reproduction_feedforward.md``): the cylinder 2.9 mm (off:
+            3.7), the ellipsoid 3.4 mm (4.0), the 0.7 kg ellipsoid 3.4 mm / 5.9 mrad (4.3 /
+            7.9); but the 20 % larger ellipsoid's 90 s run waits wound up for 9.5 s and
+            turns 15.71 rad (off: 16.38), the push row 6.56 rad (6.94). In the corners
+            (``bench/results/corners_feedforward.md``) every held cell is within 5 mm (the
+            large ellipsoid at friction 1.2: 4.8 mm, off: 5.3), but the 0.7 kg ellipsoid
+            20 % smaller at friction 0.7 drops at 22.8 s (off: held). The push map holds
+            18 of 18 (``disturbance_feedforward.md``). Unfiltered (or with its moment
+            too) it follows every hop of the sliding finger (tactile p50 0.1, p99 0.8 N):
+            the 0.7 kg ellipsoid then reaches 28 mrad.
         sliding_feedforward_time: Time constant of that filter [s].
     """
 
@@ -386,7 +396,7 @@ class ImpedanceConfig:
     Defaults: K, B, I from Sec. 6.2 (K^d is printed with five entries, 50·diag(1, 1, 1,
     0.2, 0.05); the missing one, ry, is read as 0.2 by symmetry with rx, as B^d and I^d
     have it); ``integral_limit`` is ours (the paper's eq. 11 has no bound: ``None`` in
-    :class:`stack.forces.Impedance`). The clamp caps the integral's force at I ×
+    :class:`stack.forces.ImpedanceController`). The clamp caps the integral's force at I ×
     limit = 2.5 N per axis and its torque at 0.5 / 0.125 N·m (rx, ry / rz); a steady
     load beyond that leaves a steady error.
 
@@ -434,7 +444,8 @@ class TaskConfig:
             18 (fingertip contact solref 0.004). With the compliant contact (0.01, since
             2026-12-18): gate and pause 18 of 18 without a contact loss, without this pause
             18 (6.9-7.6 rad; two cells out of bounds again later, in gaits), without the
-            gate 16. The pause costs the rotation the time off track (6.7-6.9 rad in 40 s
+            gate 15 (16 with the gait-start check at half the effort limit, before
+            2026-12-18). The pause costs the rotation the time off track (6.7-6.9 rad in 40 s
             instead of 7.6 with a push).
         pause_wound: Ours: with gaits on, while the hand's manipulability Q_h (eq. 1,
             dimensionless, whatever the object's size) is below this, the desired motion
@@ -450,8 +461,8 @@ class TaskConfig:
             ``QualityConfig.w2`` instead (0.12) held the large one only until 62 s and
             dropped the small one at 20 s: Q_o scales with the object's size², Q_h does not.
             With the compliant default contact (0.01) the default ellipsoid no longer
-            reaches the floor in 90 s (17.60 rad); the large one waits 7 s of its 90
-            (16.22 rad).
+            reaches the floor in 90 s (17.60 rad); the large one waits 5.3-6.3 s of
+            its 90 (16.36-16.56 rad with the three solvers, ``bench/results/reproduction.md``).
         pause_wound_hysteresis: How far above ``pause_wound`` Q_h must rise before the
             motion goes on [1].
     """

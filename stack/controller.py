@@ -107,7 +107,7 @@ from .messages import Observation, TorqueCommand
 from .model import HandKinematics, HandModel
 from .solvers import make_lp_solver, make_qp_solver
 from .solvers.exact import ExactLP
-from .solvers.problems import LinearProgram
+from .solvers.problems import LinearProgram, Solution
 
 log = logging.getLogger(__name__)
 
@@ -972,13 +972,18 @@ class DualStageController:
                 self._push_b += min(1.0, cfg.control_dt / cfg.force.sliding_feedforward_time) * (f_n - self._push_b)
                 W_hold = W_des.copy()
                 W_hold[:3] += self._push_b * c.normals[b]  # minus its force −f n_b on the object
-        f_star = self._forces(obs, c, active, W_hold, diag)
-        if diag.gait_event == "start" and self._holders_overloaded(kin, c, f_star):
+        fqp, sol = self._solve_forces(c, active, W_hold, diag)
+        if diag.gait_event == "start" and (sol is None or not sol.success
+                                           or self._holders_overloaded(kin, c, fqp.forces(sol.x))):
+            # the holders would be overloaded, or their forces are unknown (QP not solved):
+            # the start is taken back and the tick solved again with four holders. Only that
+            # solve counts (QP failures, FaultConfig.qp_fail_hold_ticks): one per tick
             b = self.breaking
             self._defer_gait(obs.t, diag)
             tau[3 * b:3 * b + 3] = kin.gravity[3 * b:3 * b + 3]  # no eq. (9) torque: it holds again
             active[b] = c.in_contact[b]
-            f_star = self._forces(obs, c, active, W_des, diag)
+            fqp, sol = self._solve_forces(c, active, W_des, diag)
+        f_star = self._apply_forces(obs, c, active, fqp, sol, diag)
         self.f_prev = f_star
         diag.forces = f_star
         times["qp"] = time.perf_counter() - t_qp0
@@ -1009,22 +1014,30 @@ class DualStageController:
         diag.breaking = self.breaking
         return tau
 
-    def _forces(self, obs: Observation, c: _Contacts, active: np.ndarray, W_des: np.ndarray,
-                diag: Diagnostics) -> np.ndarray:
-        """Contact forces f* (12,) [N] of the fingers ``active``: the force QP (eq. 12), or
-        the fallbacks of a failed one (see the module doc, "Faults")."""
-        cfg = self.config
-        f = cfg.force
+    def _solve_forces(self, c: _Contacts, active: np.ndarray, W_des: np.ndarray,
+                      diag: Diagnostics) -> tuple[forces.ForceQP | None, Solution | None]:
+        """The force QP (eq. 12) of the fingers ``active`` for the wrench ``W_des`` and its
+        solution (both ``None`` when the data make it unsolvable, e.g. non-finite); sets
+        ``diag.qp_status``, counts nothing (:meth:`_apply_forces` does)."""
+        f = self.config.force
         try:
             fqp = forces.build_force_qp(c.points, c.normals, self._obs_v[_OBS_SLICES["object_pos"]], active, W_des, self.f_prev,
                                         f.mu, (f.alpha1, f.alpha2, f.alpha3), f.f_min, check=self._check)
         except ValueError as exc:  # non-finite data: QP not solvable
-            fqp = None
             diag.qp_status = "invalid"
             self.last_fault = f"force QP: {exc}"
-        if fqp is not None:
-            sol = self.qp_solver.solve(fqp.qp)
-            diag.qp_status = sol.status
+            return None, None
+        sol = self.qp_solver.solve(fqp.qp)
+        diag.qp_status = sol.status
+        return fqp, sol
+
+    def _apply_forces(self, obs: Observation, c: _Contacts, active: np.ndarray, fqp: forces.ForceQP | None,
+                      sol: Solution | None, diag: Diagnostics) -> np.ndarray:
+        """Contact forces f* (12,) [N] of the fingers ``active`` from the force QP's
+        solution (:meth:`_solve_forces`), or the fallbacks of a failed one (see the module
+        doc, "Faults"): one tick's QP outcome, counted."""
+        cfg = self.config
+        f = cfg.force
         if fqp is not None and sol.success:
             f_star = fqp.forces(sol.x)
             self._qp_fail_run = 0
@@ -1079,6 +1092,13 @@ class DualStageController:
         diag.faults |= FAULT_BITS["gait_deferred"]
         diag.qdot_des = np.full(3, np.nan)
         diag.qdot_rate = diag.qdot_achievable = float("nan")
+        # the gait LP of this tick (eq. 8) belongs to the gait that did not start: its
+        # failure or repair is not counted either
+        if diag.faults & FAULT_BITS["lp_fail"]:
+            self.counters["lp_fail"] -= 1
+            diag.faults &= ~FAULT_BITS["lp_fail"]
+        self.counters["lp_repaired"] -= int(diag.lp_repaired)
+        self._lp_fail_run = 0
         diag.lp_status, diag.lp_repaired = "", False
 
     # ---------------------------------------------------------------- phases

@@ -222,6 +222,50 @@ def test_max_iter_of_real_backends_escalates_and_recovers():
     assert loop.ctrl.counters["lost_episodes"] == 0, figs
 
 
+def test_a_taken_back_gait_start_counts_one_qp_failure_and_not_its_lp():
+    """A gait start taken back (start_torque_fraction 0.05: every start is) on a tick whose
+    force QP and gait LP both fail: the tick counts one QP failure (its second solve, with
+    four holders), and the LP of the gait that did not start counts nothing. Before, both
+    QP solves counted (the FALLBACK HOLD could come a tick early) and the LP's failure
+    stayed counted while the diagnostics said "no LP"."""
+    cfg = dataclasses.replace(ControllerConfig(solver="piqp"),
+                              gait=dataclasses.replace(ControllerConfig().gait, start_torque_fraction=0.05))
+    probe = Loop(config=cfg)
+    t_first = None
+    try:
+        probe.run(5.0, lambda lp, obs: _stop() if lp.ctrl.counters["gait_deferrals"] else None)
+    except _Stop:
+        t_first = probe.rows[-1][0]  # the tick that took its start back
+    assert t_first is not None, "no gait start by 5 s"
+    loop = Loop(config=cfg)
+    seen: list[tuple] = []
+
+    def hook(lp_, obs):
+        c = lp_.ctrl
+        if obs.t >= t_first - 3 * 0.002 - EPS and not isinstance(c.qp_solver, _Proxy):
+            c.qp_solver = _Proxy(c.qp_solver, _contradictory)
+            c.lp_solver = _Proxy(c.lp_solver, _plane_off_the_box)
+        seen.append((obs.t, dict(c.counters), c._qp_fail_run))
+
+    stopped = False
+    try:
+        loop.run(t_first + 1.0, lambda lp, obs: _stop() if lp.ctrl.counters["gait_deferrals"] else hook(lp, obs))
+    except _Stop:
+        stopped = True
+    assert stopped, "no gait start taken back with the failing QP"
+    # the last row is the tick that took its start back; seen[-1] the counters before it
+    t, before, run_before = seen[-1]
+    after = loop.ctrl.counters
+    faults = int(loop.rows[-1][3])
+    assert faults & FAULT_BITS["gait_deferred"] and faults & FAULT_BITS["qp_fail"]
+    assert not faults & FAULT_BITS["lp_fail"]
+    assert after["gait_deferrals"] == 1 and after["gaits"] == 0
+    assert after["qp_fail"] - before["qp_fail"] == 1
+    assert loop.ctrl._qp_fail_run == run_before + 1 >= 2  # the QP failed on the ticks before too
+    assert after["lp_fail"] == before["lp_fail"] and after["lp_repaired"] == before["lp_repaired"]
+    assert loop.ctrl._lp_fail_run == 0
+
+
 def test_nan_problem_data_is_refused_by_the_backends():
     loop = Loop("piqp")
     t_gait = _to_gait(loop)
