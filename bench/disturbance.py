@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import multiprocessing as mp
 import sys
 import time
@@ -133,10 +134,11 @@ def render(meta: dict, results: dict) -> str:
         "good. 'Off track': time the object was more than 10 mm / 0.05 rad / 0.05 m/s off its "
         "trajectory (no gaits then, the desired motion paused); 'wound': time the desired motion waited for the "
         "gaits to unwind the hand (`TaskConfig.pause_wound`). Paper (Fig. 9): a 2 N push, errors recover.", ""]
-    for variant in meta["variants"]:
+    for i, variant in enumerate(meta["variants"]):
         cells = [n for n in meta["cells"] if results[n]["cell"]["variant"] == variant]
         if variant != "default":
-            lines += [f"The same cells, {variant} ({_VARIANT_NOTES[variant]}):", ""]
+            lines += [f"{'The same cells, ' if i else 'The cells with the controller variant '}{variant} "
+                      f"({_VARIANT_NOTES[variant]}):", ""]
         lines += [head, "|---|---|---|---|---|---|---|---|---|---|---|"]
         lines += [_row(n, results[n]) for n in cells]
         lines += ["", _tally([results[n] for n in cells]), ""]
@@ -192,8 +194,16 @@ def main(argv: list[str] | None = None) -> int:
     else:
         if a.jobs < 1:
             p.error("--jobs must be >= 1")
-        if not all(f > 0 for f in a.forces) or a.push_duration <= 0:
-            p.error("--forces and --push-duration must be > 0")
+        if not (math.isfinite(a.duration) and a.duration > 0):
+            p.error(f"--duration must be finite and > 0 [s], got {a.duration}")
+        if not all(math.isfinite(f) and f > 0 for f in a.forces) or not (math.isfinite(a.push_duration)
+                                                                         and a.push_duration > 0):
+            p.error("--forces and --push-duration must be finite and > 0")
+        if not all(math.isfinite(t) and t >= 0 for t in a.at):
+            p.error(f"--at must be finite and >= 0 [s], got {a.at}")
+        if not (math.isfinite(a.mass_error) and a.mass_error > -1):
+            p.error(f"--mass-error must be finite and > -1 (the controller's mass belief (1 + FRAC) m), "
+                    f"got {a.mass_error}")
         late = [t for t in a.at if t + a.push_duration >= a.duration]
         if late:
             p.error(f"pushes at {late} s do not end before the run does ({a.duration:g} s)")

@@ -19,12 +19,14 @@ import json
 import math
 import multiprocessing as mp
 import platform
+import sys
 import time
 from pathlib import Path
 
 from stack.config import ConfigError, ControllerConfig, config_from_dict, load_config
 from stack.experiment import ExperimentSpec, run_experiment
 from stack.plant import ContactSpec, ObjectSpec
+from stack.solvers import available_solvers
 
 ROWS = [
     ("cylinder, gaits, proxsuite", {"solver": "proxsuite"}, {}, {}),
@@ -58,6 +60,12 @@ ROWS = [
      {"shape": "ellipsoid", "semi_axes": (0.0624, 0.0552, 0.0552), "mass": 0.49},
      {"duration": 60.0, "contact": ContactSpec(solref=(0.02, 1.0))}),
 ]
+
+
+def _push_end(extra: dict) -> float:
+    """When a row's push ends [s] (the experiment's defaults unless the row sets them)."""
+    d = ExperimentSpec()
+    return extra.get("disturbance_at", d.disturbance_at) + extra.get("disturbance_duration", d.disturbance_duration)
 
 
 def _one(args):
@@ -143,6 +151,13 @@ def _table(intro: str, columns: list[str], rows: list[list[str]]) -> list[str]:
             + ["| " + " | ".join(r) + " |" for r in rows] + [""])
 
 
+def _old_command(meta: dict) -> str:
+    """The command line of a report written before reports recorded theirs (its options
+    other than ``--config`` / ``--out`` are not known)."""
+    return (".venv/bin/python bench/reproduce.py"
+            + (f" --config {meta['config']} --out {meta.get('out', '...')}" if meta.get("config") else ""))
+
+
 def render(meta: dict, results: list, extra: dict) -> str:
     """The Markdown report of a run of :func:`main`: ``results`` are (row name, summary)
     pairs of the main table, ``extra`` the same rows with the other solvers."""
@@ -153,14 +168,13 @@ def render(meta: dict, results: list, extra: dict) -> str:
         f"parallel; {meta['when']}. Tick times are wall clock with the given number of runs sharing the cores "
         "(CPU-time p99 in brackets: the thread's own CPU time, so preemption is not in it); the controller's "
         "speed alone is measured in `bench/` (`fingergait bench`, `results/solvers.md`, `results/sweep.md`).",
-        f"Command: `.venv/bin/python bench/reproduce.py"
-        f"{' --config ' + meta['config'] + ' --out ' + meta.get('out', '...') if meta.get('config') else ''}`. Paper (Sec. 6.3): continuous rotation with gaits, "
+        f"Command: `{meta['command'] if 'command' in meta else _old_command(meta)}`. Paper (Sec. 6.3): continuous rotation with gaits, "
         "< 90° without; max position error 5 mm, max orientation error 0.02 rad; Q̇ > 0 during gaits. "
         "How far this hand can turn the cylinder without gaits: `results/no_gait_limit.md`.",
         *([f"Controller configuration: `{meta['config']}` on top of the defaults (every row's own change on top "
            f"of that): `{json.dumps(meta['config_overrides'], sort_keys=True)}`."] if meta.get("config") else []),
-        *[f"Re-run on {r['when']} with `--merge` ({r['jobs']} runs in parallel), after a change that only they "
-          f"exercise: {', '.join(r['rows'])}." for r in meta.get("reruns", [])],
+        *[f"Re-run on {r['when']} with `{r.get('command', '--merge')}` ({r['jobs']} runs in parallel), after a "
+          f"change that only they exercise: {', '.join(r['rows'])}." for r in meta.get("reruns", [])],
         "'Tracked' rotation: up to the first time after settling that the orientation error exceeds 0.1 rad. "
         "Errors are maxima after settling (grasp + lift time + 0.5 s) over the whole run. "
         "ΔQ: Q at the end minus Q at the start of each completed gait (includes the holders' manipulability, which "
@@ -223,13 +237,13 @@ def render(meta: dict, results: list, extra: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--duration", type=float, default=40.0)
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--out", type=Path, default=Path("bench/results/reproduction.md"))
     p.add_argument("--only", nargs="*", help="row names (substring match)")
-    p.add_argument("--solvers", nargs="*", default=["piqp", "proxsuite", "exact"],
+    p.add_argument("--solvers", nargs="*", default=["piqp", "proxsuite", "exact"], choices=available_solvers()["lp"],
                    help="every row without its own solver also runs with these (robustness table); "
                         "the main table shows the first (the default, piqp)")
     p.add_argument("--config", type=Path, metavar="FILE",
@@ -240,8 +254,24 @@ def main() -> int:
                         "report says which rows were re-run when)")
     p.add_argument("--render-only", action="store_true",
                    help="rewrite OUT from the JSON next to it (OUT with .json) without running anything")
-    a = p.parse_args()
+    a = p.parse_args(argv)
     out_json = a.out.with_suffix(".json")
+    if not a.render_only:  # refused before anything runs or is written
+        if not (math.isfinite(a.duration) and a.duration > 0):
+            p.error(f"--duration must be finite and > 0 [s], got {a.duration}")
+        if a.jobs < 1:
+            p.error(f"--jobs must be >= 1, got {a.jobs}")
+        if a.only is not None and not a.only:
+            p.error("--only needs at least one row name (substring of a row; all rows: leave --only out)")
+        if a.only:
+            unmatched = [o for o in a.only if not any(o in r[0] for r in ROWS)]
+            if unmatched:
+                p.error(f"--only: no row matches {unmatched}; the rows: " + "; ".join(r[0] for r in ROWS))
+        short = [r[0] for r in ROWS if (not a.only or any(o in r[0] for o in a.only)) and r[3].get("disturbance_n")
+                 and _push_end(r[3]) >= r[3].get("duration", a.duration)]
+        if short:
+            p.error(f"the push of rows {short} ({ExperimentSpec().disturbance_at:g}-{_push_end({}):g} s) does not "
+                    f"end before the run does (--duration {a.duration:g})")
     a.out.parent.mkdir(parents=True, exist_ok=True)
     if a.render_only:
         data, meta = read_results(p, out_json)
@@ -280,6 +310,7 @@ def main() -> int:
         results = all_results[:len(jobs)]
         extra = dict(all_results[len(jobs):])
         meta = {"duration": a.duration, "jobs": a.jobs, "solvers": a.solvers, "rows": [n for n, _ in results],
+                "command": " ".join([".venv/bin/python bench/reproduce.py", *(argv if argv is not None else sys.argv[1:])]),
                 **machine_meta()}
         if a.config is not None:
             meta["config"], meta["config_overrides"], meta["out"] = str(a.config), overrides, str(a.out)
@@ -287,7 +318,8 @@ def main() -> int:
             old = json.loads(out_json.read_text())
             old_meta = old.pop("_meta")
             old_meta["reruns"] = [*old_meta.get("reruns", []),
-                                  {"when": meta["when"], "jobs": a.jobs, "rows": meta["rows"]}]
+                                  {"when": meta["when"], "jobs": a.jobs, "rows": meta["rows"],
+                                   "command": meta["command"]}]
             data, meta = {**old, **dict(all_results)}, old_meta
             results = [(n, data[n]) for n in meta["rows"]]
             extra = {k: v for k, v in data.items() if k not in meta["rows"]}

@@ -64,11 +64,15 @@ def test_every_variant_is_a_valid_controller_configuration():
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--forces", "0"], "must be > 0"),
-    (["--push-duration", "-1"], "must be > 0"),
+    (["--forces", "0"], "must be finite and > 0"),
+    (["--push-duration", "-1"], "must be finite and > 0"),
     (["--at", "39.5"], "do not end before the run does"),
     (["--jobs", "0"], "--jobs must be >= 1"),
     (["--variants", "tuned"], "invalid choice"),
+    (["--duration", "-3"], "--duration must be finite and > 0"),
+    (["--at", "-1"], "--at must be finite and >= 0"),
+    (["--forces", "nan"], "must be finite and > 0"),
+    (["--mass-error", "-1.5"], "--mass-error must be finite and > -1"),
 ])
 def test_bad_arguments_are_refused(argv, message, capsys, tmp_path):
     with pytest.raises(SystemExit) as exc:

@@ -168,3 +168,38 @@ def test_a_config_file_that_cannot_be_read_names_it(tmp_path, monkeypatch, capsy
     with pytest.raises(SystemExit) as exc:
         reproduce.main()
     assert exc.value.code == 2 and f"--config {cfg}:" in capsys.readouterr().err
+
+
+import json as _json
+
+import pytest as _pytest
+
+
+@_pytest.mark.parametrize("argv, message", [
+    (["--duration", "-1"], "--duration must be finite and > 0"),
+    (["--duration", "nan"], "--duration must be finite and > 0"),
+    (["--jobs", "0"], "--jobs must be >= 1"),
+    (["--solvers", "piqp", "gurobi"], "invalid choice: 'gurobi'"),
+    (["--only"], "--only needs at least one row name"),
+    (["--only", "nosuchrow"], "no row matches ['nosuchrow']"),
+    (["--only", "mass error", "--duration", "8"], "does not end before the run does (--duration 8)"),
+])
+def test_bad_arguments_are_refused_before_anything_runs(argv, message, tmp_path, capsys):
+    out = tmp_path / "sub" / "r.md"
+    with _pytest.raises(SystemExit) as exc:
+        reproduce.main([*argv, "--out", str(out)])
+    assert exc.value.code == 2
+    assert message in capsys.readouterr().err
+    assert not out.parent.exists()  # nothing written
+
+
+def test_the_report_names_the_command_it_ran(tmp_path):
+    out = tmp_path / "r.md"
+    argv = ["--only", "cylinder, gaits, piqp", "--duration", "0.4", "--solvers", "piqp", "--jobs", "1", "--out", str(out)]
+    assert reproduce.main(argv) == 0
+    meta = _json.loads(out.with_suffix(".json").read_text())["_meta"]
+    assert meta["command"] == " ".join([".venv/bin/python bench/reproduce.py", *argv])
+    assert f"Command: `{meta['command']}`" in out.read_text()
+    # a report written before reports recorded their command keeps the old text
+    del meta["command"]
+    assert "Command: `.venv/bin/python bench/reproduce.py`" in reproduce.render(meta, [], {})
