@@ -108,7 +108,7 @@ def render(meta: dict, results: dict) -> str:
            else " Controller: the default configuration.")
     lines = [
         f"# Robustness corners ({meta['duration']:g} s runs)", "",
-        f"Machine: {meta['machine']}, {meta['cores']} cores, Python {meta['python']}; {meta['jobs']} runs in "
+        f"Machine: {meta['machine']}, {meta['cores']} cores, Python {meta['python']}; {meta['jobs']} run{'s' if meta['jobs'] != 1 else ''} in "
         f"parallel; {meta['when']}. Command: `{meta.get('command', '.venv/bin/python -m bench.corners')}` (module "
         f"doc: what a cell is).{cfg}",
         "Every combination of the object sizes (×: the cylinder's radius, the ellipsoid's semi-axes), masses and "

@@ -1,10 +1,10 @@
-"""Push map (paper Fig. 9, widened): how hard and when the object can be pushed.
+r"""Push map (paper Fig. 9, widened): how hard and when the object can be pushed.
 
-    .venv/bin/python -m bench.disturbance                    # 2 objects × 3 pushes × 3 times × 3 variants, 40 s (≈ 35 min)
+    .venv/bin/python -m bench.disturbance                    # 2 objects × 3 pushes × 3 times × 3 variants, 40 s (≈ 8 min)
     .venv/bin/python -m bench.disturbance --forces 2 --at 10 --objects cylinder --variants default
     .venv/bin/python -m bench.disturbance --render-only      # rewrite the Markdown from the JSON
     .venv/bin/python -m bench.disturbance --directions x+ x- y+ y- z+ z- --forces 2 4 --at 17 \
-        --variants default --out bench/results/disturbance_directions.md   # push directions (≈ 15 min)
+        --variants default stiff --out bench/results/disturbance_directions.md   # push directions (≈ 7 min)
 
 Every cell is one :func:`stack.experiment.run_experiment` (lockstep, one process) of the
 default task with the controller's mass belief off by ``--mass-error`` (0.25, as in the
@@ -121,7 +121,7 @@ def render(meta: dict, results: dict) -> str:
             "rotation [rad] | gaits | gait aborts | gait deferrals | off track [s] | wound [s] |")
     lines = [
         f"# Push map ({meta['duration']:.0f} s runs, mass error {meta['mass_error']:.0%})", "",
-        f"Machine: {meta['machine']}, {meta['cores']} cores, Python {meta['python']}; {meta['jobs']} runs in "
+        f"Machine: {meta['machine']}, {meta['cores']} cores, Python {meta['python']}; {meta['jobs']} run{'s' if meta['jobs'] != 1 else ''} in "
         f"parallel; {meta['when']}. Command: `{meta.get('command', '.venv/bin/python -m bench.disturbance')}` (module doc: what a cell is).",
         f"Each cell: the default task (0.5 kg, rotation 0.2 rad/s with gaits), the controller believing the mass "
         f"{meta['mass_error']:.0%} off, a push of F along world "

@@ -1,4 +1,4 @@
-"""Run the paper's experiments (Sec. 6) and the robustness table; write a Markdown report.
+r"""Run the paper's experiments (Sec. 6) and the robustness table; write a Markdown report.
 
     .venv/bin/python bench/reproduce.py [--duration 40] [--jobs 2] [--out bench/results/reproduction.md]
     .venv/bin/python bench/reproduce.py --only ROW... --merge   # re-run some rows into the existing report
@@ -164,7 +164,7 @@ def render(meta: dict, results: list, extra: dict) -> str:
     solvers = meta["solvers"]
     lines = [
         f"# Reproduction runs ({meta['duration']:.0f} s each unless the row says otherwise)", "",
-        f"Machine: {meta['machine']}, {meta['cores']} cores, Python {meta['python']}; {meta['jobs']} runs in "
+        f"Machine: {meta['machine']}, {meta['cores']} cores, Python {meta['python']}; {meta['jobs']} run{'s' if meta['jobs'] != 1 else ''} in "
         f"parallel; {meta['when']}. Tick times are wall clock with the given number of runs sharing the cores "
         "(CPU-time p99 in brackets: the thread's own CPU time, so preemption is not in it); the controller's "
         "speed alone is measured in `bench/` (`fingergait bench`, `results/solvers.md`, `results/sweep.md`).",
@@ -173,7 +173,7 @@ def render(meta: dict, results: list, extra: dict) -> str:
         "How far this hand can turn the cylinder without gaits: `results/no_gait_limit.md`.",
         *([f"Controller configuration: `{meta['config']}` on top of the defaults (every row's own change on top "
            f"of that): `{json.dumps(meta['config_overrides'], sort_keys=True)}`."] if meta.get("config") else []),
-        *[f"Re-run on {r['when']} with `{r.get('command', '--merge')}` ({r['jobs']} runs in parallel), after a "
+        *[f"Re-run on {r['when']} with `{r.get('command', '--merge')}` ({r['jobs']} run{'s' if r['jobs'] != 1 else ''} in parallel), after a "
           f"change that only they exercise: {', '.join(r['rows'])}." for r in meta.get("reruns", [])],
         "'Tracked' rotation: up to the first time after settling that the orientation error exceeds 0.1 rad. "
         "Errors are maxima after settling (grasp + lift time + 0.5 s) over the whole run. "
