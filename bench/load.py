@@ -61,6 +61,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.run import read_report_json, require_number
 from bench.sweep import _f, _finite, _pct, _write_json
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -831,6 +832,12 @@ def markdown(output: dict) -> str:
 
 
 # --------------------------------------------------------------------------- main
+def command_line(argv=None) -> str:
+    """The command recorded in the report: ``python -m bench.load`` and the arguments
+    (``argv``, default ``sys.argv[1:]``)."""
+    return ("python -m bench.load " + " ".join(sys.argv[1:] if argv is None else argv)).strip()
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="bench.load", description=__doc__.split("\n")[0])
     p.add_argument("--quick", action="store_true",
@@ -856,8 +863,9 @@ def main(argv=None) -> int:
                    help="only rewrite the Markdown next to a JSON written by this script")
     args = p.parse_args(argv)
     if args.report_only is not None:
+        output = read_report_json(p, args.report_only)
         md = args.report_only.with_suffix(".md")
-        md.write_text(markdown(json.loads(args.report_only.read_text())))
+        md.write_text(markdown(output))
         print(f"bench.load: wrote {md}")
         return 0
     preset = QUICK if args.quick else FULL
@@ -866,12 +874,14 @@ def main(argv=None) -> int:
     reps = preset["reps"] if args.reps is None else args.reps
     soak_s = preset["soak"] if args.soak_seconds is None else args.soak_seconds
     sample_s = preset["sample"] if args.sample_seconds is None else args.sample_seconds
+    if args.no_soak and args.no_monitors:
+        p.error("nothing to run: --no-soak and --no-monitors skip both parts")
     for name, v, lo in (("--monitors", n_mon, 1), ("--reps", reps, 1)):
         if v < lo:
-            p.error(f"{name} must be >= {lo}")
+            p.error(f"{name} must be >= {lo}, got {v}")
     for name, v in (("--duration", duration), ("--soak-seconds", soak_s), ("--sample-seconds", sample_s)):
-        if not (math.isfinite(v) and v > 0):
-            p.error(f"{name} must be > 0")
+        require_number(p, name, v, unit="s")
+    require_number(p, "--monitor-rate", args.monitor_rate, zero_ok=True, unit="Hz", note=" (0: every sample)")
     prefix = Path(args.out or RESULTS / ("load-quick" if args.quick else "load"))
     json_path, md_path = prefix.with_suffix(".json"), prefix.with_suffix(".md")
 
@@ -884,7 +894,7 @@ def main(argv=None) -> int:
             machine["versions"][pkg] = metadata.version(pkg)
         except metadata.PackageNotFoundError:
             machine["versions"][pkg] = None
-    shown = ("python -m bench.load " + " ".join(sys.argv[1:] if argv is None else argv)).strip()
+    shown = command_line(argv)
     output: dict = {
         "mode": "quick" if args.quick else "full", "command": shown, "machine": machine,
         "settings": {"monitors": n_mon, "duration_s": duration, "reps": reps,

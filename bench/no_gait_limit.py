@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from pathlib import Path
 from typing import NamedTuple
 
@@ -35,6 +36,10 @@ from stack.plant import Plant
 
 #: A fingertip centre farther than this from its target is unreachable [m].
 REACH_TOL = 1e-6
+#: Command shown in the report when none is given (how the script is documented to run).
+COMMAND = ".venv/bin/python bench/no_gait_limit.py"
+#: Largest rotation of the sweep [°] (:func:`sweep`'s ``max_deg`` as :func:`main` runs it).
+MAX_DEG = 180.0
 #: Fingertip sphere radius of ``urdf/hand4`` [m] (URDF ``f*_tip`` collision sphere).
 TIP_RADIUS = 0.010
 
@@ -165,8 +170,9 @@ def sweep(spec: ExperimentSpec | None = None, step_deg: float = 0.5, max_deg: fl
     return NoGaitLimit(phi, targets, q_all, residual, dist, kin_limit, tuple(binding), coll)
 
 
-def report(res: NoGaitLimit, spec: ExperimentSpec) -> str:
-    """Markdown table of a :func:`sweep`."""
+def report(res: NoGaitLimit, spec: ExperimentSpec, command: str | None = None) -> str:
+    """Markdown table of a :func:`sweep`; ``command``: the command line that ran it
+    (default :data:`COMMAND`)."""
     deg = lambda a: "none" if not np.isfinite(a) else f"{math.degrees(a):.1f}°"  # noqa: E731
     step = math.degrees(res.phi[1] - res.phi[0]) if len(res.phi) > 1 else float("nan")
     obj = spec.object
@@ -175,7 +181,7 @@ def report(res: NoGaitLimit, spec: ExperimentSpec) -> str:
         f"Idealised grasp of the cylinder (r = {obj.radius * 1e3:.0f} mm, lifted {spec.controller.task.lift * 1e3:.0f} mm): "
         f"four fixed contacts turned about z in {step:.1f}° steps, each fingertip centre followed by continuation "
         "IK within the joint bounds; link–object distances from MuJoCo (`mj_geomDistance`). "
-        "Command: `.venv/bin/python bench/no_gait_limit.py`.", "",
+        f"Command: `{command or COMMAND}`.", "",
         "| finger | collision limit (a proximal/distal link touches the object) | kinematic limit (tip unreachable) "
         "| joints at their bounds there | joints at 90° [°] (J1, J2, J3) |",
         "|---|---|---|---|---|",
@@ -190,13 +196,16 @@ def report(res: NoGaitLimit, spec: ExperimentSpec) -> str:
     return "\n".join(lines)
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--step", type=float, default=0.5, help="rotation step [°]")
+    p.add_argument("--step", type=float, default=0.5, help=f"rotation step [°] (> 0, at most {MAX_DEG:g})")
     p.add_argument("--out", type=Path, default=Path("bench/results/no_gait_limit.md"))
-    a = p.parse_args()
+    a = p.parse_args(argv)
+    if not (math.isfinite(a.step) and 0 < a.step <= MAX_DEG):
+        p.error(f"--step must be > 0 and <= {MAX_DEG:g} [°], got {a.step:g}")
+    command = " ".join([COMMAND, *(argv if argv is not None else sys.argv[1:])])
     spec = ExperimentSpec()
-    text = report(sweep(spec, a.step), spec)
+    text = report(sweep(spec, a.step, MAX_DEG), spec, command)
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(text)
     print(text)

@@ -33,6 +33,7 @@ import json
 import math
 import os
 import platform
+import shlex
 import subprocess
 import sys
 import tempfile
@@ -109,6 +110,34 @@ class LoadSampler:
         return {"before_1_5_15min": list(self.before), "after_1_5_15min": list(self.after),
                 "during_1min_min": min(s), "during_1min_max": max(s),
                 "during_1min_mean": sum(s) / len(s), "samples": len(self.samples)}
+
+
+# --------------------------------------------------------------------------- command line
+def require_number(parser: argparse.ArgumentParser, name: str, value, *, zero_ok: bool = False,
+                   unit: str | None = None, note: str = "") -> None:
+    """``parser.error`` (usage, exit 2) unless ``value`` is None or a finite number > 0
+    (``zero_ok``: >= 0); the message names the option ``name`` (``unit`` in brackets,
+    ``note`` appended, e.g. " (0: all)")."""
+    if value is None or (math.isfinite(value) and (value >= 0 if zero_ok else value > 0)):
+        return
+    parser.error(f"{name} must be {'>= 0' if zero_ok else '> 0'}" + (f" [{unit}]" if unit else "")
+                 + f"{note}, got {value:g}")
+
+
+def read_report_json(parser: argparse.ArgumentParser, path: Path, option: str = "--report-only") -> dict:
+    """The JSON object in ``path`` (a report written by a bench script), or ``parser.error``
+    naming ``option`` when the file is missing, unreadable or not a JSON object."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        parser.error(f"{option}: no such file: {path}")
+    except OSError as exc:
+        parser.error(f"{option}: cannot read {path}: {exc.strerror or exc}")
+    except ValueError as exc:  # JSONDecodeError, UnicodeDecodeError
+        parser.error(f"{option}: {path} is not a JSON file ({exc})")
+    if not isinstance(data, dict):
+        parser.error(f"{option}: {path} is not a report JSON (its top level is not an object)")
+    return data
 
 
 # --------------------------------------------------------------------------- JSON
@@ -274,6 +303,7 @@ def main(argv=None) -> int:
                    help="run the load benchmark (bench/load.py: monitors on / off, realtime soak) instead; "
                         "arguments after -- go to bench.load")
     argv = list(sys.argv[1:] if argv is None else argv)
+    shown = " ".join([p.prog, shlex.join(argv)]).strip()  # the command as run (recorded in the report)
     extra: list[str] = []
     if "--" in argv:
         k = argv.index("--")
@@ -281,6 +311,8 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if args.sweep and args.load:
         p.error("--sweep and --load are exclusive")
+    require_number(p, "--problems", args.problems, zero_ok=True, note=" (0: all recorded problems)")
+    require_number(p, "--duration", args.duration, unit="s")
     if args.sweep or args.load:
         if args.sweep:
             from bench import sweep as target
@@ -295,7 +327,7 @@ def main(argv=None) -> int:
             (["--report-only", str(args.report_only)] if args.report_only is not None else [])
         return target.main(sub_argv + extra)
     if args.report_only is not None:
-        output = json.loads(args.report_only.read_text())
+        output = read_report_json(p, args.report_only)
         info = output.get("fingergait", {})
         md_path = args.report_only.with_suffix(".md")
         md_path.write_text(markdown(output, info.get("mode", "?"), info.get("command", "?")))
@@ -321,7 +353,6 @@ def main(argv=None) -> int:
             return rc or 1
         output = json.loads(raw.read_text())
     output = strip_data(output)
-    shown = "python -m bench.run" + (" --quick" if args.quick else "")
     output["fingergait"] = {
         "mode": mode, "command": shown, "pytest": cmd[1:], "wall_s": wall,
         "problems_per_stream": problems or "all", "closed_loop_duration_s": duration,

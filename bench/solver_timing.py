@@ -66,6 +66,10 @@ def main(argv=None) -> int:
     parser.add_argument("--ticks", type=int, default=2000, help="instances per stream")
     parser.add_argument("--seed", type=int, default=1, help="stream seed")
     args = parser.parse_args(argv)
+    if args.ticks < 1:
+        parser.error(f"--ticks must be >= 1, got {args.ticks}")
+    if args.seed < 0:  # numpy.random.default_rng takes non-negative seeds only
+        parser.error(f"--seed must be >= 0, got {args.seed}")
 
     lps = list(gait_lp_stream(args.seed, args.ticks))
     qps = list(force_qp_stream(args.seed, args.ticks))

@@ -55,6 +55,8 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.run import read_report_json, require_number
+
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "bench" / "results"
 
@@ -76,6 +78,18 @@ class CellError(RuntimeError):
     """A cell did not complete (message says why)."""
 
 
+def rate_error(rate_hz) -> str | None:
+    """Why ``rate_hz`` cannot be a control rate (None: it can): it must be > 0 and make
+    ``control_dt`` a whole number of physics steps."""
+    if not rate_hz > 0:
+        return f"rate {rate_hz} Hz: must be > 0"
+    steps = 1.0 / (rate_hz * PHYSICS_DT)
+    if abs(steps - round(steps)) > 1e-9 or round(steps) < 1:
+        return (f"rate {rate_hz} Hz: control_dt must be a multiple of the {PHYSICS_DT * 1e3:g} ms physics "
+                f"step (rates dividing {1 / PHYSICS_DT:g} Hz)")
+    return None
+
+
 @dataclass(frozen=True)
 class Cell:
     solver: str
@@ -88,10 +102,9 @@ class Cell:
             raise ValueError(f"transport must be one of {TRANSPORTS}, got {self.transport!r}")
         if self.solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
-        steps = 1.0 / (self.rate_hz * PHYSICS_DT)
-        if self.rate_hz <= 0 or abs(steps - round(steps)) > 1e-9 or round(steps) < 1:
-            raise ValueError(f"rate {self.rate_hz} Hz: control_dt must be a multiple of the "
-                             f"{PHYSICS_DT * 1e3:g} ms physics step (rates dividing {1 / PHYSICS_DT:g} Hz)")
+        why = rate_error(self.rate_hz)
+        if why:
+            raise ValueError(why)
         if not (math.isfinite(self.duration) and self.duration > 0):
             raise ValueError(f"duration must be > 0 [s], got {self.duration}")
 
@@ -118,6 +131,23 @@ def grid(solvers=SOLVERS, rates=RATES_HZ, transports=TRANSPORTS, duration=DURATI
     """Cells in run order: transports innermost, so the three transports of one solver and
     rate run back to back (the VM drifts over minutes)."""
     return [Cell(s, int(r), t, float(duration)) for s in solvers for r in rates for t in transports]
+
+
+def grid_mode(cells: list[Cell]) -> str:
+    """What ``cells`` are, for the report's title: "full" (the default grid), "quick" (the
+    ``--quick`` grid), else "custom: solvers × rates × transports, duration"."""
+    def key(cs):
+        return sorted((c.solver, c.rate_hz, c.transport, c.duration) for c in cs)
+
+    if key(cells) == key(grid()):
+        return "full"
+    if key(cells) == key(grid(QUICK["solvers"], QUICK["rates"], QUICK["transports"], QUICK["duration"])):
+        return "quick"
+    solvers = sorted({c.solver for c in cells}, key=SOLVERS.index)
+    rates = sorted({c.rate_hz for c in cells})
+    transports = sorted({c.transport for c in cells}, key=TRANSPORTS.index)
+    return (f"custom: {', '.join(solvers)} × {', '.join(map(str, rates))} Hz × {', '.join(transports)}, "
+            f"{cells[0].duration:g} s")
 
 
 # --------------------------------------------------------------------------- helpers
@@ -661,8 +691,14 @@ def main(argv=None) -> int:
     p.add_argument("--report-only", type=Path, default=None, metavar="JSON",
                    help="only rewrite the Markdown next to a JSON written by this script")
     args = p.parse_args(argv)
+    for rate in args.rates or ():
+        why = rate_error(rate)
+        if why:
+            p.error(f"--rates must be > 0 [Hz], got {rate}" if rate <= 0 else f"--rates: {why}")
+    require_number(p, "--duration", args.duration, unit="s")
+    require_number(p, "--cell-timeout", args.cell_timeout, unit="s")
     if args.report_only is not None:
-        output = json.loads(args.report_only.read_text())
+        output = read_report_json(p, args.report_only)
         md = args.report_only.with_suffix(".md")
         md.write_text(markdown(output))
         print(f"bench.sweep: wrote {md}")
@@ -683,7 +719,7 @@ def main(argv=None) -> int:
     from services.signals import Terminated, install
 
     shown = "python -m bench.sweep " + " ".join(sys.argv[1:] if argv is None else argv)
-    header = {"mode": "quick" if args.quick else "full", "command": shown.strip(),
+    header = {"mode": grid_mode(cells), "command": shown.strip(),
               "grid": {"solvers": sorted({c.solver for c in cells}, key=SOLVERS.index),
                        "rates_hz": sorted({c.rate_hz for c in cells}),
                        "transports": sorted({c.transport for c in cells}, key=TRANSPORTS.index),
@@ -699,7 +735,7 @@ def main(argv=None) -> int:
         with load:
             output = run_sweep(cells, keep=args.keep_runs, json_path=json_path, header=header,
                                log=lambda s: print(s, file=sys.stderr, flush=True),
-                               **({"cell_timeout": args.cell_timeout} if args.cell_timeout else {}))
+                               **({"cell_timeout": args.cell_timeout} if args.cell_timeout is not None else {}))
     except (KeyboardInterrupt, Terminated) as exc:
         print(f"bench.sweep: interrupted ({type(exc).__name__}); writing the partial report", file=sys.stderr)
         if json_path.exists():
