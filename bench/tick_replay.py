@@ -180,9 +180,10 @@ def summarize(runs: list[Replay]) -> dict:
 
 
 def run(duration: float, repeats: int, solvers: list[str], record_solver: str,
-        idle_gaps: tuple[float, ...] = (0.0,)) -> dict:
+        idle_gaps: tuple[float, ...] = (0.0,), command: str | None = None) -> dict:
     """Record once, replay ``repeats`` × ``solvers`` × ``idle_gaps`` interleaved; the
-    report as a dict (``rows``: one per backend and idle gap)."""
+    report as a dict (``rows``: one per backend and idle gap; ``command``: the command line
+    it records, default this process's)."""
     unknown = [s for s in [*solvers, record_solver] if s not in BACKEND_NAMES]
     if unknown:
         raise ValueError(f"unknown solver(s) {unknown}; valid: {', '.join(BACKEND_NAMES)}")
@@ -206,7 +207,7 @@ def run(duration: float, repeats: int, solvers: list[str], record_solver: str,
     first = runs.get((record_solver, idle_gaps[0]))
     return {
         "_meta": {
-            "command": " ".join(["python -m bench.tick_replay", *sys.argv[1:]]),
+            "command": command or " ".join(["python -m bench.tick_replay", *sys.argv[1:]]),
             "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
             "cpu": cpu_model(), "cores": os.cpu_count(), "python": platform.python_version(),
             "duration_s": duration, "repeats": repeats, "record_solver": record_solver,
@@ -277,20 +278,28 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.tick_replay", description=__doc__.split("\n\n")[0])
     p.add_argument("--duration", type=float, default=20.0, help="simulated time of the recorded run [s]")
     p.add_argument("--repeats", type=int, default=5, help="replays per backend")
-    p.add_argument("--solvers", default=",".join(BACKEND_NAMES), help="comma-separated backends")
+    p.add_argument("--solvers", nargs="+", default=list(BACKEND_NAMES),
+                   help="backends, space- or comma-separated (as the other bench scripts: piqp exact)")
     p.add_argument("--record-solver", default="piqp", help="backend of the recorded run")
-    p.add_argument("--idle-gaps", default="0", help="comma-separated sleeps before every tick [s], e.g. 0,0.0015")
+    p.add_argument("--idle-gaps", nargs="+", default=["0"],
+                   help="sleeps before every tick [s], space- or comma-separated, e.g. 0,0.0015 or 0 0.0015")
     p.add_argument("--out", type=Path, default=RESULTS, help="folder of tick_replay.{md,json}")
     args = p.parse_args(argv)
     if not args.duration > 0:
         p.error(f"--duration must be > 0, got {args.duration}")
+    if args.repeats < 1:
+        p.error(f"--repeats must be >= 1, got {args.repeats}")
+    if args.out.suffix in (".md", ".json"):
+        p.error(f"--out is a folder (it gets tick_replay.md and tick_replay.json), got {str(args.out)!r}")
+    gaps_text = ",".join(args.idle_gaps)
     try:
-        gaps = tuple(float(g) for g in args.idle_gaps.split(",") if g)
+        gaps = tuple(float(g) for g in gaps_text.split(",") if g)
     except ValueError:
-        p.error(f"--idle-gaps must be comma-separated numbers [s], got {args.idle_gaps!r}")
+        p.error(f"--idle-gaps must be comma-separated numbers [s], got {gaps_text!r}")
+    solvers = [s for x in args.solvers for s in x.split(",") if s]
     try:
-        report = run(args.duration, args.repeats, [s for s in args.solvers.split(",") if s], args.record_solver,
-                     gaps)
+        report = run(args.duration, args.repeats, solvers, args.record_solver, gaps,
+                     command=" ".join(["python -m bench.tick_replay", *(sys.argv[1:] if argv is None else argv)]))
     except ValueError as exc:
         p.error(str(exc))
     args.out.mkdir(parents=True, exist_ok=True)

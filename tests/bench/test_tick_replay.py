@@ -53,7 +53,7 @@ def test_an_idle_gap_changes_the_timing_not_the_commands(recording):
 
 
 def test_main_writes_the_report(tmp_path):
-    argv = ["--duration", "1.2", "--repeats", "1", "--solvers", "exact,piqp", "--idle-gaps", "0,0.0005",
+    argv = ["--duration", "1.2", "--repeats", "1", "--solvers", "exact", "piqp", "--idle-gaps", "0", "0.0005",
             "--out", str(tmp_path)]
     assert tr.main(argv) == 0
     report = json.loads((tmp_path / "tick_replay.json").read_text())
@@ -61,17 +61,21 @@ def test_main_writes_the_report(tmp_path):
     cells = [(r["backend"], r["idle_gap_s"]) for r in report["rows"]]
     assert cells == [("exact", 0.0), ("piqp", 0.0), ("exact", 0.0005), ("piqp", 0.0005)]
     assert report["_meta"]["max_tau_difference_replay_vs_recording"] == 0.0
+    assert report["_meta"]["command"] == " ".join(["python -m bench.tick_replay", *argv])
     md = (tmp_path / "tick_replay.md").read_text()
     assert "| exact | 0 |" in md and "| piqp | 0.5 |" in md
 
 
 @pytest.mark.parametrize("argv, message", [
     (["--solvers", "piqp,cvxopt"], "unknown solver(s) ['cvxopt']; valid: exact, proxsuite, piqp"),
-    (["--repeats", "0"], "repeats must be >= 1"),
+    (["--repeats", "0"], "--repeats must be >= 1"),
     (["--duration", "-1"], "--duration must be > 0"),
     (["--idle-gaps", "0,fast"], "--idle-gaps must be comma-separated numbers [s], got '0,fast'"),
     (["--idle-gaps", "0.5"], "idle gaps must be in [0, 0.1] s, got [0.5]"),
     (["--solvers", ","], "no solver to replay"),
+    (["--solvers", "piqp", "cvxopt"], "unknown solver(s) ['cvxopt']; valid: exact, proxsuite, piqp"),
+    (["--idle-gaps", "0", "fast"], "--idle-gaps must be comma-separated numbers [s], got '0,fast'"),
+    (["--out", "/tmp/x/tick.md"], "--out is a folder"),
 ])
 def test_bad_arguments_are_refused_with_the_reason(argv, message, capsys):
     with pytest.raises(SystemExit) as exc:
