@@ -838,6 +838,17 @@ def command_line(argv=None) -> str:
     return ("python -m bench.load " + " ".join(sys.argv[1:] if argv is None else argv)).strip()
 
 
+def load_mode(quick: bool, settings: dict, no_soak: bool, no_monitors: bool) -> str:
+    """The report's title word: the preset (``"quick"`` / ``"full"``) when ``settings``
+    (:data:`FULL`'s keys) are its values and both parts run, else ``"custom: ..."``."""
+    preset, name = (QUICK, "quick") if quick else (FULL, "full")
+    if settings == preset and not (no_soak or no_monitors):
+        return name
+    parts = [f"{k} {v:g}" for k, v in settings.items() if v != preset[k]]
+    parts += ["no soak"] * no_soak + ["no monitors"] * no_monitors
+    return f"custom ({name} but {', '.join(parts)})"
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="bench.load", description=__doc__.split("\n")[0])
     p.add_argument("--quick", action="store_true",
@@ -896,7 +907,9 @@ def main(argv=None) -> int:
             machine["versions"][pkg] = None
     shown = command_line(argv)
     output: dict = {
-        "mode": "quick" if args.quick else "full", "command": shown, "machine": machine,
+        "mode": load_mode(args.quick, {"monitors": n_mon, "duration": duration, "reps": reps, "soak": soak_s,
+                                       "sample": sample_s}, args.no_soak, args.no_monitors),
+        "command": shown, "machine": machine,
         "settings": {"monitors": n_mon, "duration_s": duration, "reps": reps,
                      "soak_s": None if args.no_soak else soak_s,
                      "soak_sample_s": sample_s, "run_sample_s": RUN_SAMPLE_S, "control_dt_s": CONTROL_DT,

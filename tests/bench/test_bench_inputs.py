@@ -133,3 +133,12 @@ def test_load_command_line():
 def test_solver_timing_smallest_valid_run(capsys):
     assert solver_timing.main(["--ticks", "1", "--seed", "0"]) == 0
     assert capsys.readouterr().out.startswith("1-tick streams, seed 0")
+
+
+def test_load_title_names_a_custom_run():
+    from bench.load import FULL, QUICK, load_mode
+
+    assert load_mode(False, dict(FULL), False, False) == "full"
+    assert load_mode(True, dict(QUICK), False, False) == "quick"
+    assert load_mode(False, {**FULL, "soak": 0.2}, False, True) == "custom (full but soak 0.2, no monitors)"
+    assert load_mode(True, dict(QUICK), True, False) == "custom (quick but no soak)"
