@@ -43,6 +43,7 @@ import time
 from pathlib import Path
 
 from bench.reproduce import fmt, machine_meta, read_results
+from bench.run import require_number
 from stack.config import config_from_dict
 from stack.experiment import (RECOVERED_HOLD_S, RECOVERED_ORIENTATION_RAD, RECOVERED_POSITION_M, ExperimentSpec,
                               direction_label, run_experiment)
@@ -194,13 +195,10 @@ def main(argv: list[str] | None = None) -> int:
     else:
         if a.jobs < 1:
             p.error("--jobs must be >= 1")
-        if not (math.isfinite(a.duration) and a.duration > 0):
-            p.error(f"--duration must be finite and > 0 [s], got {a.duration}")
-        if not all(math.isfinite(f) and f > 0 for f in a.forces) or not (math.isfinite(a.push_duration)
-                                                                         and a.push_duration > 0):
-            p.error("--forces and --push-duration must be finite and > 0")
-        if not all(math.isfinite(t) and t >= 0 for t in a.at):
-            p.error(f"--at must be finite and >= 0 [s], got {a.at}")
+        require_number(p, "--duration", a.duration, unit="s")
+        require_number(p, "--forces", a.forces, unit="N")
+        require_number(p, "--push-duration", a.push_duration, unit="s")
+        require_number(p, "--at", a.at, zero_ok=True, unit="s")
         if not (math.isfinite(a.mass_error) and a.mass_error > -1):
             p.error(f"--mass-error must be finite and > -1 (the controller's mass belief (1 + FRAC) m), "
                     f"got {a.mass_error}")

@@ -23,6 +23,7 @@ import sys
 import time
 from pathlib import Path
 
+from bench.run import require_number
 from stack.config import ConfigError, ControllerConfig, config_from_dict, load_config
 from stack.experiment import ExperimentSpec, run_experiment
 from stack.plant import ContactSpec, ObjectSpec
@@ -257,8 +258,7 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     out_json = a.out.with_suffix(".json")
     if not a.render_only:  # refused before anything runs or is written
-        if not (math.isfinite(a.duration) and a.duration > 0):
-            p.error(f"--duration must be finite and > 0 [s], got {a.duration}")
+        require_number(p, "--duration", a.duration, unit="s")
         if a.jobs < 1:
             p.error(f"--jobs must be >= 1, got {a.jobs}")
         if a.only is not None and not a.only:
@@ -267,8 +267,8 @@ def main(argv: list[str] | None = None) -> int:
             unmatched = [o for o in a.only if not any(o in r[0] for r in ROWS)]
             if unmatched:
                 p.error(f"--only: no row matches {unmatched}; the rows: " + "; ".join(r[0] for r in ROWS))
-        short = [r[0] for r in ROWS if (not a.only or any(o in r[0] for o in a.only)) and r[3].get("disturbance_n")
-                 and _push_end(r[3]) >= r[3].get("duration", a.duration)]
+        rows = [r for r in ROWS if not a.only or any(o in r[0] for o in a.only)]
+        short = [r[0] for r in rows if r[3].get("disturbance_n") and _push_end(r[3]) >= r[3].get("duration", a.duration)]
         if short:
             p.error(f"the push of rows {short} ({ExperimentSpec().disturbance_at:g}-{_push_end({}):g} s) does not "
                     f"end before the run does (--duration {a.duration:g})")
@@ -297,7 +297,6 @@ def main(argv: list[str] | None = None) -> int:
                 p.error(f"--merge: {out_json} was run with the controller configuration "
                         f"{old_meta.get('config', 'of the defaults')} ({old_meta.get('config_overrides', {})}), "
                         f"this run with {a.config or 'the defaults'} ({overrides}); run with the same")
-        rows = [r for r in ROWS if not a.only or any(o in r[0] for o in a.only)]
         if old_meta is not None:
             unknown = [r[0] for r in rows if r[0] not in old_meta["rows"]]
             if unknown:

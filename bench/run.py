@@ -115,13 +115,15 @@ class LoadSampler:
 # --------------------------------------------------------------------------- command line
 def require_number(parser: argparse.ArgumentParser, name: str, value, *, zero_ok: bool = False,
                    unit: str | None = None, note: str = "") -> None:
-    """``parser.error`` (usage, exit 2) unless ``value`` is None or a finite number > 0
-    (``zero_ok``: >= 0); the message names the option ``name`` (``unit`` in brackets,
-    ``note`` appended, e.g. " (0: all)")."""
-    if value is None or (math.isfinite(value) and (value >= 0 if zero_ok else value > 0)):
+    """``parser.error`` (usage, exit 2) unless ``value`` (a number, or a list of them, as
+    ``nargs`` gives) is None or finite and > 0 (``zero_ok``: >= 0); the message names the
+    option ``name`` (``unit`` in brackets, ``note`` appended, e.g. " (0: all)")."""
+    values = value if isinstance(value, (list, tuple)) else [value]
+    if all(v is None or (math.isfinite(v) and (v >= 0 if zero_ok else v > 0)) for v in values):
         return
-    parser.error(f"{name} must be {'>= 0' if zero_ok else '> 0'}" + (f" [{unit}]" if unit else "")
-                 + f"{note}, got {value:g}")
+    shown = f"{value:g}" if values is not value else str(list(value))
+    parser.error(f"{name} must be finite and {'>= 0' if zero_ok else '> 0'}" + (f" [{unit}]" if unit else "")
+                 + f"{note}, got {shown}")
 
 
 def read_report_json(parser: argparse.ArgumentParser, path: Path, option: str = "--report-only") -> dict:
