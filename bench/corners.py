@@ -34,7 +34,7 @@ import sys
 import time
 from pathlib import Path
 
-from bench.reproduce import base_config, fmt, machine_meta, read_results
+from bench.reproduce import base_config, fmt, machine_line, machine_meta, read_results
 from stack.config import config_from_dict
 from stack.experiment import ExperimentSpec, run_experiment
 from stack.plant import ObjectSpec
@@ -108,8 +108,7 @@ def render(meta: dict, results: dict) -> str:
            else " Controller: the default configuration.")
     lines = [
         f"# Robustness corners ({meta['duration']:g} s runs)", "",
-        f"Machine: {meta['machine']}, {meta['cores']} cores, Python {meta['python']}; {meta['jobs']} run{'s' if meta['jobs'] != 1 else ''} in "
-        f"parallel; {meta['when']}. Command: `{meta.get('command', '.venv/bin/python -m bench.corners')}` (module "
+        f"{machine_line(meta)} Command: `{meta.get('command', '.venv/bin/python -m bench.corners')}` (module "
         f"doc: what a cell is).{cfg}",
         "Every combination of the object sizes (×: the cylinder's radius, the ellipsoid's semi-axes), masses and "
         "frictions; the default task otherwise (lift 11 mm, rotate at 0.2 rad/s with gaits). Errors: maxima after "

@@ -42,7 +42,7 @@ import sys
 import time
 from pathlib import Path
 
-from bench.reproduce import fmt, machine_meta, read_results
+from bench.reproduce import fmt, machine_line, machine_meta, read_results
 from bench.run import require_number
 from stack.config import config_from_dict
 from stack.experiment import (RECOVERED_HOLD_S, RECOVERED_ORIENTATION_RAD, RECOVERED_POSITION_M, ExperimentSpec,
@@ -122,8 +122,7 @@ def render(meta: dict, results: dict) -> str:
             "rotation [rad] | gaits | gait aborts | gait deferrals | off track [s] | wound [s] |")
     lines = [
         f"# Push map ({meta['duration']:.0f} s runs, mass error {meta['mass_error']:.0%})", "",
-        f"Machine: {meta['machine']}, {meta['cores']} cores, Python {meta['python']}; {meta['jobs']} run{'s' if meta['jobs'] != 1 else ''} in "
-        f"parallel; {meta['when']}. Command: `{meta.get('command', '.venv/bin/python -m bench.disturbance')}` (module doc: what a cell is).",
+        f"{machine_line(meta)} Command: `{meta.get('command', '.venv/bin/python -m bench.disturbance')}` (module doc: what a cell is).",
         f"Each cell: the default task (0.5 kg, rotation 0.2 rad/s with gaits), the controller believing the mass "
         f"{meta['mass_error']:.0%} off, a push of F along world "
         f"{', '.join(direction_label(DIRECTIONS[d]) for d in meta.get('directions', ['x+']))} (z up) "

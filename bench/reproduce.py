@@ -152,6 +152,17 @@ def _table(intro: str, columns: list[str], rows: list[list[str]]) -> list[str]:
             + ["| " + " | ".join(r) + " |" for r in rows] + [""])
 
 
+def in_parallel(jobs: int) -> str:
+    """``"2 runs in parallel"`` / ``"1 run in parallel"``."""
+    return f"{jobs} run{'s' if jobs != 1 else ''} in parallel"
+
+
+def machine_line(meta: dict) -> str:
+    """The reports' first sentence: machine, cores, Python, runs in parallel, when."""
+    return (f"Machine: {meta['machine']}, {meta['cores']} cores, Python {meta['python']}; {in_parallel(meta['jobs'])}; "
+            f"{meta['when']}.")
+
+
 def _old_command(meta: dict) -> str:
     """The command line of a report written before reports recorded theirs (its options
     other than ``--config`` / ``--out`` are not known)."""
@@ -165,8 +176,7 @@ def render(meta: dict, results: list, extra: dict) -> str:
     solvers = meta["solvers"]
     lines = [
         f"# Reproduction runs ({meta['duration']:.0f} s each unless the row says otherwise)", "",
-        f"Machine: {meta['machine']}, {meta['cores']} cores, Python {meta['python']}; {meta['jobs']} run{'s' if meta['jobs'] != 1 else ''} in "
-        f"parallel; {meta['when']}. Tick times are wall clock with the given number of runs sharing the cores "
+        f"{machine_line(meta)} Tick times are wall clock with the given number of runs sharing the cores "
         "(CPU-time p99 in brackets: the thread's own CPU time, so preemption is not in it); the controller's "
         "speed alone is measured in `bench/` (`fingergait bench`, `results/solvers.md`, `results/sweep.md`).",
         f"Command: `{meta['command'] if 'command' in meta else _old_command(meta)}`. Paper (Sec. 6.3): continuous rotation with gaits, "
@@ -174,7 +184,7 @@ def render(meta: dict, results: list, extra: dict) -> str:
         "How far this hand can turn the cylinder without gaits: `results/no_gait_limit.md`.",
         *([f"Controller configuration: `{meta['config']}` on top of the defaults (every row's own change on top "
            f"of that): `{json.dumps(meta['config_overrides'], sort_keys=True)}`."] if meta.get("config") else []),
-        *[f"Re-run on {r['when']} with `{r.get('command', '--merge')}` ({r['jobs']} run{'s' if r['jobs'] != 1 else ''} in parallel), after a "
+        *[f"Re-run on {r['when']} with `{r.get('command', '--merge')}` ({in_parallel(r['jobs'])}), after a "
           f"change that only they exercise: {', '.join(r['rows'])}." for r in meta.get("reruns", [])],
         "'Tracked' rotation: up to the first time after settling that the orientation error exceeds 0.1 rad. "
         "Errors are maxima after settling (grasp + lift time + 0.5 s) over the whole run. "
