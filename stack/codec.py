@@ -39,10 +39,12 @@ from __future__ import annotations
 import enum
 import json
 import math
+import numbers
 import re
 import struct
 import time
 from dataclasses import dataclass
+from pathlib import PurePath
 
 import numpy as np
 
@@ -55,7 +57,7 @@ VERSION = 1
 RIG_BYTES = 16
 _HEADER = struct.Struct("<4sHH16sIQddI")
 HEADER_SIZE = _HEADER.size
-_RIG_RE = re.compile(r"^[A-Za-z0-9_-]+$")
+_RIG_RE = re.compile(r"[A-Za-z0-9_-]+")  # used with fullmatch (``$`` would allow a final newline)
 
 #: Failure kinds of :class:`CodecError`.
 REASONS = ("truncated", "size", "magic", "version", "kind", "rig", "nonfinite", "value")
@@ -114,7 +116,7 @@ TELEMETRY_SIZE = DIAG_SIZE + len(TRANSPORT_FIELDS)
 def check_rig(rig: str) -> bytes:
     """The rig name as header bytes; raises :class:`CodecError` (reason ``"rig"``) unless it
     is 1–16 bytes of ``[A-Za-z0-9_-]`` (it is also part of key expressions)."""
-    if not isinstance(rig, str) or not _RIG_RE.match(rig):
+    if not isinstance(rig, str) or not _RIG_RE.fullmatch(rig):
         raise CodecError("rig", f"rig name must match [A-Za-z0-9_-]+, got {rig!r}")
     raw = rig.encode("utf-8")
     if len(raw) > RIG_BYTES:
@@ -176,18 +178,43 @@ Message = ObservationMessage | CommandMessage | TelemetryMessage | InfoMessage |
 def _pack(kind: Kind, rig: str, epoch: int, tick: int, sim_time: float, payload: bytes,
           wall_time: float | None) -> bytes:
     rig_raw = check_rig(rig)
-    if not (isinstance(tick, (int, np.integer)) and 0 <= tick < 2**64):
+    if not (_is_integer(tick) and 0 <= tick < 2**64):
         raise CodecError("value", f"tick must be an integer in [0, 2^64), got {tick!r}")
-    if not (isinstance(epoch, (int, np.integer)) and 0 <= epoch < 2**32):
+    if not (_is_integer(epoch) and 0 <= epoch < 2**32):
         raise CodecError("value", f"epoch must be an integer in [0, 2^32), got {epoch!r}")
+    if not _is_real(sim_time):
+        raise CodecError("value", f"sim_time must be a number [s], got {sim_time!r}")
     if not math.isfinite(sim_time):
         raise CodecError("nonfinite", f"sim_time must be finite, got {sim_time}")
+    if not (wall_time is None or _is_real(wall_time)):
+        raise CodecError("value", f"wall_time must be a number [s] or None, got {wall_time!r}")
     wall = time.time() if wall_time is None else float(wall_time)
     if not math.isfinite(wall):  # decode_header rejects it: never put an undecodable message on the wire
         raise CodecError("nonfinite", f"wall_time must be finite, got {wall}")
     head = _HEADER.pack(MAGIC, VERSION, int(kind), rig_raw, int(epoch), int(tick), float(sim_time), wall,
                         len(payload))
     return head + payload
+
+
+def _is_integer(x) -> bool:
+    """An integer, not a bool (``True`` is no tick number)."""
+    return isinstance(x, (int, np.integer)) and not isinstance(x, (bool, np.bool_))
+
+
+def _is_real(x) -> bool:
+    """A real number, not a bool."""
+    return isinstance(x, numbers.Real) and not isinstance(x, (bool, np.bool_))
+
+
+def _flags(name: str, x) -> np.ndarray:
+    """Contact flags (4,) as 0/1 floats; raises :class:`CodecError` (``"value"``) unless
+    each is a bool or exactly 0 or 1 (0.5, 2 or NaN are no flag)."""
+    a = np.asarray(x)
+    if a.dtype != np.bool_:
+        f = np.asarray(a, dtype=np.float64) if a.dtype.kind in "iuf" else None
+        if f is None or not np.isin(f, (0.0, 1.0)).all():
+            raise CodecError("value", f"{name}: contact flags must be booleans or 0/1, got {a.tolist()!r}")
+    return np.asarray(a, dtype=np.float64)
 
 
 def _floats(name: str, parts: list, size: int) -> np.ndarray:
@@ -205,15 +232,21 @@ def _require_finite(name: str, v: np.ndarray, allow_nan: bool = False) -> None:
 
 
 def encode_observation(obs: Observation, rig: str, epoch: int = 0, wall_time: float | None = None) -> bytes:
-    """Observation → bytes (raises :class:`CodecError` on non-finite values or wrong shapes)."""
+    """Observation → bytes (raises :class:`CodecError` on non-finite values, wrong shapes,
+    contact flags other than booleans or 0/1 and negative normal forces: what the decoder
+    refuses is never put on the wire)."""
     tac = obs.tactile
-    parts = [obs.q, obs.qdot, obs.tau, np.asarray(tac.in_contact, dtype=bool), tac.normal_force, tac.location,
+    if np.size(tac.in_contact) != 4:
+        raise CodecError("size", f"observation.in_contact: expected 4 values, got {np.size(tac.in_contact)}")
+    parts = [obs.q, obs.qdot, obs.tau, _flags("observation.in_contact", tac.in_contact), tac.normal_force, tac.location,
              obs.object_pos, obs.object_quat, obs.object_linvel, obs.object_angvel]
     for (name, n), p in zip(OBSERVATION_FIELDS, parts):
         if np.size(p) != n:
             raise CodecError("size", f"observation.{name}: expected {n} values, got {np.size(p)}")
     v = _floats("observation", parts, OBSERVATION_SIZE)
     _require_finite("observation", v)
+    if (np.asarray(tac.normal_force, dtype=np.float64) < 0).any():
+        raise CodecError("value", "observation.normal_force must be >= 0 [N]")
     return _pack(Kind.OBSERVATION, rig, epoch, obs.tick, obs.t, v.tobytes(), wall_time)
 
 
@@ -241,6 +274,9 @@ def encode_telemetry(diag: np.ndarray, transport: dict, rig: str, tick: int, sim
         raise CodecError("value", f"telemetry: unknown transport field(s) {sorted(unknown)}")
     if np.size(diag) != DIAG_SIZE:
         raise CodecError("size", f"telemetry.diag: expected {DIAG_SIZE} values, got {np.size(diag)}")
+    bad = {k: v for k, v in transport.items() if not _is_real(v)}
+    if bad:
+        raise CodecError("value", f"telemetry: transport figures must be numbers, got {bad!r}")
     figs = np.array([float(transport.get(k, 0.0)) for k in TRANSPORT_FIELDS])
     v = _floats("telemetry", [diag, figs], TELEMETRY_SIZE)
     _require_finite("telemetry.diag", v[:DIAG_SIZE], allow_nan=True)
@@ -265,8 +301,18 @@ def encode_event(event: Event, rig: str, tick: int = 0, sim_time: float = 0.0, e
 
 
 def _json_safe(x):
+    """``x`` as strict JSON values (NaN/inf: null, a Path or an Enum: its text); raises
+    :class:`CodecError` (``"value"``) on any other type and on keys that collide as text."""
     if isinstance(x, dict):
-        return {str(k): _json_safe(v) for k, v in x.items()}
+        out = {}
+        for k, v in x.items():
+            if not isinstance(k, (str, int, np.integer, enum.Enum)) or isinstance(k, (bool, np.bool_)):
+                raise CodecError("value", f"info: key {k!r} is not a string or an integer")
+            key = str(k)
+            if key in out:
+                raise CodecError("value", f"info: keys collide as text: {key!r}")
+            out[key] = _json_safe(v)
+        return out
     if isinstance(x, (list, tuple)):
         return [_json_safe(v) for v in x]
     if isinstance(x, (bool, np.bool_)):
@@ -279,12 +325,16 @@ def _json_safe(x):
         return _json_safe(x.tolist())
     if x is None or isinstance(x, str):
         return x
-    return str(x)
+    if isinstance(x, (PurePath, enum.Enum)):
+        return str(x)
+    raise CodecError("value", f"info: {type(x).__name__} {x!r} has no JSON form")
 
 
 # ------------------------------------------------------------------------ decoding
 def decode_header(data: bytes, rig: str | None = None) -> tuple[Header, memoryview]:
     """Header and payload view; checks size, magic, version, kind, rig and length."""
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise CodecError("value", f"a message is bytes, got {type(data).__name__}")
     buf = memoryview(data).cast("B")
     if len(buf) < HEADER_SIZE:
         raise CodecError("truncated", f"{len(buf)} bytes, shorter than the {HEADER_SIZE}-byte header")

@@ -234,7 +234,9 @@ class Diagnostics:
     faults: int = 0
 
     def to_vector(self) -> np.ndarray:
-        """Flat float64 vector in the :data:`DIAG_FIELDS` layout."""
+        """Flat float64 vector in the :data:`DIAG_FIELDS` layout; ±inf (e.g. eq. 1's Q_h
+        overflowing for an absurd but finite joint angle) is reported as NaN, unknown: the
+        wire format allows NaN in diagnostics, not inf."""
         d = self.desired
         t = self.times
         parts = [
@@ -245,7 +247,9 @@ class Diagnostics:
             self.forces, self.in_contact, t.get("kinematics", 0.0), t.get("quality", 0.0),
             t.get("lp", 0.0), t.get("qp", 0.0), t.get("total", 0.0), t.get("cpu", 0.0), self.faults,
         ]
-        return np.hstack([np.asarray(x, dtype=float).ravel() for x in parts])
+        v = np.hstack([np.asarray(x, dtype=float).ravel() for x in parts])
+        v[np.isinf(v)] = np.nan
+        return v
 
 
 #: Layout of :meth:`Diagnostics.to_vector`: (name, length). This is what telemetry carries

@@ -43,9 +43,13 @@ class Tactile:
     location: np.ndarray
 
     def validate(self) -> "Tactile":
+        """Raise :class:`MessageError` on wrong shapes, non-finite values, contact flags
+        other than booleans or 0/1, and negative forces."""
         flags = np.asarray(self.in_contact)
         if flags.shape != (4,):
             raise MessageError(f"tactile.in_contact: expected shape (4,), got {flags.shape}")
+        if flags.dtype != np.bool_ and not (flags.dtype.kind in "iuf" and np.isin(flags, (0, 1)).all()):
+            raise MessageError(f"tactile.in_contact: flags must be booleans or 0/1, got {flags.tolist()!r}")
         f = _check("tactile.normal_force", self.normal_force, (4,))
         if (f < 0).any():
             raise MessageError("tactile.normal_force: negative force")
@@ -82,7 +86,8 @@ class Observation:
     object_angvel: np.ndarray
 
     def validate(self) -> "Observation":
-        """Raise :class:`MessageError` on wrong shapes or non-finite values."""
+        """Raise :class:`MessageError` on wrong shapes or non-finite values, and on what
+        :meth:`Tactile.validate` refuses."""
         if not np.isfinite(self.t):
             raise MessageError("t: non-finite")
         for name, shape in (("q", (12,)), ("qdot", (12,)), ("tau", (12,)), ("object_pos", (3,)),

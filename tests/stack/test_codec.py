@@ -1,6 +1,7 @@
 """Wire format: exact round trips of every kind and every rejection path."""
 
 import struct
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -8,7 +9,7 @@ import pytest
 from stack import codec
 from stack.codec import CodecError, Event, Kind
 from stack.controller import DIAG_SIZE, Diagnostics
-from stack.messages import Observation, Tactile, TorqueCommand
+from stack.messages import MessageError, Observation, Tactile, TorqueCommand
 
 RIG = "rig0"
 
@@ -237,3 +238,78 @@ def test_encode_rejects_nonfinite_wall_time():
         with pytest.raises(CodecError) as exc:
             codec.encode_event(Event.RUN_END, RIG, wall_time=wall)
         assert exc.value.reason == "nonfinite" and "wall_time" in str(exc.value)
+
+
+def test_rig_names_with_a_final_newline_are_refused():
+    for rig in ("rig0\n", "\nrig0", "rig0\r"):
+        with pytest.raises(CodecError) as exc:
+            codec.check_rig(rig)
+        assert exc.value.reason == "rig"
+
+
+def test_encode_refuses_what_the_decoder_refuses():
+    """Negative normal forces and contact flags that are no flag (0.5, 2, NaN) are refused
+    when encoding (before: encoded, then dropped by every receiver, or turned into True)."""
+    bad = observation()
+    bad.tactile.normal_force[1] = -1.0
+    with pytest.raises(CodecError, match="normal_force") as exc:
+        codec.encode_observation(bad, RIG)
+    assert exc.value.reason == "value"
+    with pytest.raises(MessageError, match="negative"):
+        bad.validate()
+    for flags in ([0.5, 0, 1, 1], [2, 0, 1, 1], [np.nan, 0, 1, 1], ["yes", 0, 1, 1]):
+        obs = observation()
+        obs = Observation(obs.tick, obs.t, obs.q, obs.qdot, obs.tau,
+                          Tactile(np.array(flags, dtype=object if isinstance(flags[0], str) else float),
+                                  obs.tactile.normal_force, obs.tactile.location),
+                          obs.object_pos, obs.object_quat, obs.object_linvel, obs.object_angvel)
+        with pytest.raises(CodecError, match="contact flags") as exc:
+            codec.encode_observation(obs, RIG)
+        assert exc.value.reason == "value"
+        with pytest.raises(MessageError, match="in_contact"):
+            obs.validate()
+    ok = observation()
+    ok = Observation(ok.tick, ok.t, ok.q, ok.qdot, ok.tau,
+                     Tactile(np.array([1, 0, 1, 1]), ok.tactile.normal_force, ok.tactile.location),
+                     ok.object_pos, ok.object_quat, ok.object_linvel, ok.object_angvel)
+    msg = codec.decode(codec.encode_observation(ok.validate(), RIG))  # 0/1 integers are flags
+    assert msg.observation.tactile.in_contact.tolist() == [True, False, True, True]
+
+
+def test_info_refuses_colliding_keys_and_values_without_a_json_form():
+    with pytest.raises(CodecError, match="collide") as exc:
+        codec.encode_info({1: "int key", "1": "str key"}, RIG)
+    assert exc.value.reason == "value"
+    for value in ({1, 2}, object, object()):
+        with pytest.raises(CodecError, match="no JSON form"):
+            codec.encode_info({"x": value}, RIG)
+    with pytest.raises(CodecError, match="key"):
+        codec.encode_info({(1, 2): 0}, RIG)
+    info = codec.decode(codec.encode_info({"path": Path("/tmp/x"), "kind": Kind.INFO, 3: "three"}, RIG)).info
+    assert info == {"path": "/tmp/x", "kind": 4, "3": "three"}  # an IntEnum is its integer
+
+
+def test_argument_types_are_codec_errors():
+    """Wrong argument types are CodecError (reason ``value``), which every service catches,
+    not TypeError / a bare ValueError; a bool is no tick."""
+    cases = [
+        lambda: codec.encode_telemetry(diag_vector(), {"rtt_s": "abc"}, RIG, 0, 0.0),
+        lambda: codec.encode_telemetry(diag_vector(), {"rtt_s": None}, RIG, 0, 0.0),
+        lambda: codec.encode_event(Event.RUN_END, RIG, sim_time=None),
+        lambda: codec.encode_event(Event.RUN_END, RIG, wall_time="now"),
+        lambda: codec.encode_event(Event.RUN_END, RIG, tick=True),
+        lambda: codec.decode("text"),
+    ]
+    for case in cases:
+        with pytest.raises(CodecError) as exc:
+            case()
+        assert exc.value.reason == "value"
+
+
+def test_infinite_diagnostics_are_reported_as_unknown():
+    """Eq. 1's Q_h overflows to −inf for an absurd but finite joint angle: the diagnostics
+    vector carries NaN there (the wire format refuses inf in diagnostics)."""
+    d = Diagnostics(Q=-np.inf, Q_h=-np.inf, Q_o=1.0)
+    v = d.to_vector()
+    assert np.isnan(v[2]) and np.isnan(v[4]) and v[3] == 1.0 and not np.isinf(v).any()
+    codec.decode(codec.encode_command(TorqueCommand(0, np.zeros(12)), v, RIG, 0.0))
