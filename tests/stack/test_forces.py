@@ -424,6 +424,33 @@ def test_force_qp_least_squares_equals_cost():
         np.testing.assert_allclose(fq.qp.objective(lam) + fq.qp.b @ fq.qp.b, cost, rtol=TOL_COST_REL)
 
 
+def test_force_qp_gradient_matches_finite_differences():
+    """∇ of eq. (12)'s cost in λ, H λ + g (H = 2AᵀA, g = −2Aᵀb of the QP handed to the
+    solvers), by central finite differences of the cost itself."""
+    r = rng(11)
+    h = 1e-6
+    for _ in range(20):
+        p = r.normal(scale=0.05, size=(4, 3))
+        n = random_unit(r, 4)
+        p_o = r.normal(scale=0.05, size=3)
+        active = r.random(4) < 0.75
+        W, f_prev = r.normal(size=6), r.normal(size=12)
+        alpha = r.uniform(0.001, 10.0, 3)
+        fq = F.build_force_qp(p, n, p_o, active, W, f_prev, r.uniform(0.2, 1.2), alpha=alpha,
+                              f_min=r.uniform(0.0, 1.0))
+        G = F.grasp_map(p, p_o, active)
+
+        def cost(lam):
+            f = fq.forces(lam)
+            return (alpha[0] * f @ f + alpha[1] * (f - f_prev) @ (f - f_prev)
+                    + alpha[2] * (W - G @ f) @ (W - G @ f))
+
+        lam = r.exponential(size=16)
+        grad = fq.qp.H @ lam + fq.qp.g
+        fd = np.array([(cost(lam + h * e) - cost(lam - h * e)) / (2 * h) for e in np.eye(16)])
+        np.testing.assert_allclose(grad, fd, rtol=1e-6, atol=1e-6 * max(1.0, np.abs(grad).max()))
+
+
 def test_force_qp_paper_defaults_and_f_min_zero_is_paper():
     p, n, p_o = cylinder_grasp()
     fq = F.build_force_qp(p, n, p_o, np.ones(4, bool), W_LIFT, np.zeros(12), MU)

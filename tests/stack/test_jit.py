@@ -121,6 +121,38 @@ def test_contact_kernel_equals_the_numpy_formulation():
         assert not got[4].any()  # unit locations: no tactile fault
 
 
+def test_contact_jacobian_is_the_derivative_of_the_contact_point_on_the_hand():
+    """With the hand model's kinematics, the contact kernel's Jacobian (what eq. 6-9 and
+    eq. 12 use) is HandKinematics.point_jacobian at its contact point, and the derivative
+    of that point carried by the fingertip (tip − r n, n from the tactile location in the
+    tip frame) by central finite differences."""
+    from stack.model import HandModel
+
+    model = HandModel()
+    rng = np.random.default_rng(SEED + 1)
+    r, h = 0.012, 1e-6  # tip radius [m], FD step [rad]
+    for _ in range(30):
+        q = rng.uniform(model.q_min, model.q_max)
+        loc = rng.normal(size=(4, 3))
+        loc /= np.linalg.norm(loc, axis=1, keepdims=True)
+
+        def contact(qq):
+            kin = model.kinematics(qq)
+            return kin, ctl._contact_kernel(kin.tip_rotations, loc, np.ones(4, bool), np.ones(4), 0.1,
+                                            np.full((4, 3), np.nan), kin.tip_positions, np.zeros(3), r,
+                                            kin.tip_jacobians, kin.tip_angular_jacobians)
+
+        kin, (points, _, jac, in_contact, _) = contact(q)
+        assert in_contact.all()
+        for k in range(4):
+            _assert_close(jac[k], kin.point_jacobian(k, points[k]))
+            for j in range(3):
+                dq = np.zeros(12)
+                dq[3 * k + j] = h
+                pp, pm = contact(q + dq)[1][0][k], contact(q - dq)[1][0][k]
+                np.testing.assert_allclose((pp - pm) / (2 * h), jac[k][:, j], rtol=0, atol=1e-8)
+
+
 def test_a_zero_tactile_location_keeps_the_last_normal():
     """A finger flagged in contact with a zero location (no direction) keeps its last
     normal, or the horizontal guess if it has none yet, and is reported; the others are

@@ -105,6 +105,27 @@ def test_point_jacobian_finite_difference(model):
             np.testing.assert_allclose((pp - pm) / (2 * FD_STEP), J[:, j], atol=FD_TOL)
 
 
+def test_point_jacobians_are_point_jacobian_bit_for_bit_and_finite_differences(model):
+    """The batched HandKinematics.point_jacobians equals point_jacobian per finger bit for
+    bit (its docstring), and is the derivative of the body-fixed points."""
+    rng = np.random.default_rng(21)
+    for q in random_configs(model, 30, seed=22):
+        kin = model.kinematics(q)
+        offsets = rng.normal(size=(4, 3))
+        offsets *= 0.01 / np.linalg.norm(offsets, axis=1, keepdims=True)  # 10 mm, in each tip frame
+        points = kin.tip_positions + np.einsum("kij,kj->ki", kin.tip_rotations, offsets)
+        Js = kin.point_jacobians(points)
+        for k in range(4):
+            np.testing.assert_array_equal(Js[k], kin.point_jacobian(k, points[k]))
+            for j in range(3):
+                dq = np.zeros(12)
+                dq[3 * k + j] = FD_STEP
+                kp, km = model.kinematics(q + dq), model.kinematics(q - dq)
+                pp = kp.tip_positions[k] + kp.tip_rotations[k] @ offsets[k]
+                pm = km.tip_positions[k] + km.tip_rotations[k] @ offsets[k]
+                np.testing.assert_allclose((pp - pm) / (2 * FD_STEP), Js[k][:, j], atol=FD_TOL)
+
+
 def test_gravity_is_gradient_of_potential(model):
     # N(q) = dV/dq with V = Σ m g z_com: check by finite differences of the potential.
     import pinocchio as pin
@@ -124,7 +145,9 @@ def test_hand_jacobian_is_block_diagonal(model):
     J = kin.hand_jacobian()
     for k in range(4):
         np.testing.assert_array_equal(J[3 * k : 3 * k + 3, 3 * k : 3 * k + 3], kin.tip_jacobians[k])
-    assert np.count_nonzero(J) <= 36
+        for m in range(4):
+            if m != k:  # a finger's joints move no other fingertip
+                np.testing.assert_array_equal(J[3 * k : 3 * k + 3, 3 * m : 3 * m + 3], 0.0)
 
 
 def test_bad_input_is_rejected(model):

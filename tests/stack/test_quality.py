@@ -239,7 +239,9 @@ def test_object_quality_gradient_matches_finite_differences():
     rng = np.random.default_rng(SEED + 4)
     regions = {0: 0, 1: 0, 2: 0}  # inside / beyond one edge / beyond two edges
     checked = 0
-    while checked < N_RANDOM:
+    for _ in range(50 * N_RANDOM):  # bounded: skipped samples are redrawn
+        if checked == N_RANDOM:
+            break
         p_static = random_triangle(rng)
         spread = rng.choice([0.3, 1.5])  # mix of inside and outside projections
         p_free = p_static.mean(axis=0) + spread * rng.normal(size=3)
@@ -254,6 +256,7 @@ def test_object_quality_gradient_matches_finite_differences():
         assert abs(g @ m) <= 1e-12 * np.linalg.norm(m) * max(1.0, np.linalg.norm(g))
         regions[beyond] += 1
         checked += 1
+    assert checked == N_RANDOM
     assert min(regions.values()) >= 20, regions
 
 
@@ -369,7 +372,9 @@ def test_quality_rate_matches_finite_differences():
     mid = 0.5 * (Q_MIN + Q_MAX)
     w1, w2 = qm.W1_DEFAULT, qm.W2_DEFAULT
     checked, outside = 0, 0
-    while checked < N_RANDOM:
+    for _ in range(50 * N_RANDOM):  # bounded: skipped samples are redrawn
+        if checked == N_RANDOM:
+            break
         free = int(rng.integers(4))
         q = rng.uniform(Q_MIN, Q_MAX, size=(4, 3))
         q[free] = mid + 0.9 * thres * rng.uniform(-1.0, 1.0, size=3)  # c weights = 1
@@ -397,6 +402,7 @@ def test_quality_rate_matches_finite_differences():
         assert c @ qdot == pytest.approx(rate_fd, abs=RATE_ABS_TOL)
         outside += int(beyond > 0)
         checked += 1
+    assert checked == N_RANDOM
     assert outside >= 50  # the object term is actually exercised
 
 
@@ -474,3 +480,57 @@ def test_select_finger_skips_excluded_fingers():
             assert qm.select_breaking_finger(q, Q_MIN, Q_MAX, p, 0.99, 0.06, exclude=range(4), check=check) == -1
     with pytest.raises(ValueError, match="exclude must be in 0..3, got 4"):
         qm.select_breaking_finger(q, Q_MIN, Q_MAX, p, exclude=[4])
+
+
+def test_quality_rate_on_the_hand_model_matches_finite_differences():
+    """Eq. (7) as the controller composes it: the hand model's kinematics, the breaking
+    finger's contact point on its fingertip sphere (tip − r n, n fixed in the tip frame)
+    and that point's Jacobian from the contact estimate; ``c·q̇`` is the derivative of eq.
+    (3)'s Q along q̇ (joints within q_thres of mid-range: c weights 1), three static
+    contacts fixed."""
+    from stack.controller import _contact_kernel
+    from stack.model import HandModel
+
+    model = HandModel()
+    rng = np.random.default_rng(SEED + 20)
+    thres = qm.default_q_thres(model.q_min[:3], model.q_max[:3])
+    mid = 0.5 * (model.q_min + model.q_max)
+    r = 0.012  # fingertip radius [m]
+    checked = 0
+    for _ in range(20 * 40):
+        if checked == 40:
+            break
+        b = int(rng.integers(4))
+        q = rng.uniform(model.q_min, model.q_max)
+        q[3 * b:3 * b + 3] = mid[3 * b:3 * b + 3] + 0.9 * thres * rng.uniform(-1.0, 1.0, size=3)
+        loc = rng.normal(size=(4, 3))
+        loc /= np.linalg.norm(loc, axis=1, keepdims=True)
+
+        def contacts(qq):
+            kin = model.kinematics(qq)
+            return _contact_kernel(kin.tip_rotations, loc, np.ones(4, bool), np.ones(4), 0.1,
+                                   np.full((4, 3), np.nan), kin.tip_positions, np.zeros(3), r,
+                                   kin.tip_jacobians, kin.tip_angular_jacobians)
+
+        points, _, jac, _, _ = contacts(q)
+        others = [k for k in range(4) if k != b]
+        dists, _ = edge_line_distances(points[others], points[b])
+        if dists.min() < 1e-4 or qm.object_quality(points[others], points[b]) <= 0:  # kinks, degenerate
+            continue
+        qdot = rng.normal(size=3)
+        qdot /= np.linalg.norm(qdot)
+
+        def total(h):
+            qq = q.copy()
+            qq[3 * b:3 * b + 3] += h * qdot
+            p = points.copy()
+            p[b] = contacts(qq)[0][b]
+            return qm.quality(qq.reshape(4, 3), model.q_min.reshape(4, 3), model.q_max.reshape(4, 3), p, b)
+
+        fd = (total(FD_STEP_Q) - total(-FD_STEP_Q)) / (2 * FD_STEP_Q)
+        c = qm.quality_rate_coefficients(points[others], points[b], jac[b], q[3 * b:3 * b + 3],
+                                         model.q_min[3 * b:3 * b + 3], model.q_max[3 * b:3 * b + 3], thres,
+                                         qm.W1_DEFAULT, qm.W2_DEFAULT)
+        assert c @ qdot == pytest.approx(fd, abs=RATE_ABS_TOL)
+        checked += 1
+    assert checked == 40
