@@ -43,6 +43,9 @@ class ExperimentSpec:
             at the start [m].
         physics_dt: Plant time step [s].
         contact: MuJoCo contact settings of the plant.
+        armature: Reflected rotor inertia of every joint [kg·m²], in the plant and in the
+            controller's Pinocchio model alike.
+        actuator: The plant's joint-level torque loop (PID on the torque sensor).
     """
 
     object: ObjectSpec = field(default_factory=ObjectSpec)

@@ -17,7 +17,8 @@ Conventions (world frame, SI, ``N_CONTACTS = 4`` fingertip contacts):
   twist error ``ė = [v_o − v_des (3) [m/s]; ω_o − ω_des (3) [rad/s]]`` (world frame).
 
 Every public function validates its inputs and raises :class:`ValueError` naming the
-offending argument (wrong shape, non-finite entries, out-of-range scalars).
+offending argument (wrong shape, non-finite entries, out-of-range scalars); the methods
+of :class:`ForceQP` take a solver's λ (16,) as it comes (per tick, unchecked).
 
 Trusted calls. The per-tick functions (:func:`build_force_qp`, :func:`rotation_error`,
 :meth:`ImpedanceController.wrench` / :meth:`~ImpedanceController.desired_wrench`) take a

@@ -296,4 +296,6 @@ def should_terminate(qdot_rate, delta) -> bool:
     """
     rate = _scalar("qdot_rate", qdot_rate)
     delta = _scalar("delta", delta)
+    if not delta > 0:
+        raise ValueError(f"delta must be > 0 [1/s], got {delta}")
     return rate < delta

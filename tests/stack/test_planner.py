@@ -163,3 +163,6 @@ def test_should_terminate():
     assert not pl.should_terminate(1e-5, 1e-5)
     with pytest.raises(ValueError):
         pl.should_terminate(np.nan, 1e-5)
+    for delta in (0.0, -1e-5):
+        with pytest.raises(ValueError, match="delta"):
+            pl.should_terminate(-1.0, delta)
