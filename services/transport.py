@@ -442,16 +442,23 @@ class Node:
         """The first reply payload to a query on ``key?params``.
 
         Raises:
-            ReceiveTimeout: no reply within ``timeout`` [s].
+            ReceiveTimeout: no reply within ``timeout`` [s]: no queryable reachable, or one
+                that did not answer in time (zenoh then delivers an error reply
+                ``Timeout``); the message ends with ``hint``.
             TransportError: the queryable answered with an error.
         """
         selector = key + ("?" + ";".join(f"{k}={v}" for k, v in params.items()) if params else "")
+        tail = f"; {hint}" if hint else ""
+        start = time.monotonic()
         for reply in self.session.get(selector, timeout=timeout):
             if reply.ok is not None:
                 return reply.ok.payload.to_bytes()
-            raise TransportError(f"query {selector}: {reply.err.payload.to_bytes().decode('utf-8', 'replace')}")
-        raise ReceiveTimeout(f"no reply to {selector} (none within {timeout:g} s, or no queryable reachable)"
-                             + (f"; {hint}" if hint else ""))
+            text = reply.err.payload.to_bytes().decode("utf-8", "replace")
+            if text == "Timeout" or time.monotonic() - start >= timeout:
+                raise ReceiveTimeout(f"no reply to {selector} within {timeout:g} s (a queryable matched but did not "
+                                     f"answer in time: zenoh says {text!r})" + tail)
+            raise TransportError(f"query {selector}: {text}")
+        raise ReceiveTimeout(f"no reply to {selector} (none within {timeout:g} s, or no queryable reachable)" + tail)
 
     # -- help texts
     def hint(self, process: str) -> str:

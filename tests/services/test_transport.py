@@ -162,3 +162,66 @@ def test_a_default_deny_acl_for_another_rig_is_refused(tmp_path):
         Node("rig1", "plant", NetworkOptions(config_file=path))
     node = Node("rig0", "plant", NetworkOptions(config_file=path))
     assert node.close(5.0)
+
+
+def test_a_query_nobody_answers_is_a_receive_timeout_with_the_hint_an_error_reply_is_not():
+    """A queryable that matches but never answers: zenoh delivers an error reply
+    "Timeout"; that is a ReceiveTimeout carrying the hint (bounded by the timeout), while
+    a real error reply stays a TransportError."""
+    import threading
+    import time
+
+    port = free_port()
+    srv = Node("qto", "controller", loopback(port, "listen"))
+    cli = Node("qto", "plant", loopback(port, "connect"))
+    try:
+        silent = srv.serve(srv.keys.controller_config)  # declared, never answered
+        refusing = srv.serve(srv.keys.plant_info)
+        srv.announce()
+        cli.presence("controller").wait(10.0)
+        t0 = time.monotonic()
+        with pytest.raises(ReceiveTimeout) as err:
+            cli.query(cli.keys.controller_config, timeout=0.5, hint=cli.hint("controller"))
+        assert time.monotonic() - t0 < 5.0
+        assert "no reply to fingergait/qto/controller/config within 0.5 s" in str(err.value)
+        assert str(err.value).endswith(cli.hint("controller")), err.value
+        assert silent.get(0) is not None  # it did reach the queryable
+
+        def refuse():
+            refusing.recv(10.0, "query").reply_error("not now")
+
+        t = threading.Thread(target=refuse)
+        t.start()
+        with pytest.raises(TransportError) as err:
+            cli.query(cli.keys.plant_info, timeout=10.0)
+        t.join(10.0)
+        assert not isinstance(err.value, ReceiveTimeout) and "not now" in str(err.value)
+    finally:
+        assert cli.close(5.0) and srv.close(5.0)
+
+
+def test_the_plant_only_logs_when_a_rejoined_controller_does_not_answer(caplog):
+    """plant_service._check_rejoined: an unanswered query (ReceiveTimeout) is logged, not
+    kept as the error that aborts the run; a real error is kept."""
+    import logging
+    import types
+
+    from services.plant_service import PlantService
+
+    def stub(exc):
+        s = types.SimpleNamespace(_check_error=None, _verify_controller=lambda info: None)
+
+        def query():
+            raise exc
+
+        s._query_controller = query
+        return s
+
+    late = stub(ReceiveTimeout("no reply to fingergait/r/controller/config within 5 s"))
+    with caplog.at_level(logging.WARNING, logger="fingergait.plant"):
+        PlantService._check_rejoined(late)
+    assert late._check_error is None
+    assert any("could not check the settings of the rejoined controller" in r.getMessage() for r in caplog.records)
+    bad = stub(TransportError("the controller runs in 'realtime' mode"))
+    PlantService._check_rejoined(bad)
+    assert isinstance(bad._check_error, TransportError)
