@@ -97,10 +97,17 @@ def zenoh_config(options: NetworkOptions) -> zenoh.Config:
     multicast and gossip scouting off, connect timeout and lease from ``options``.
     With a config file (JSON5): it must set ``mode``, ``scouting.multicast.enabled`` and
     at least one endpoint (in the file or in ``options``); gossip scouting, the connect
-    timeout and the retry period are filled in when the file leaves them unset.
+    timeout and the retry period are filled in when the file leaves them unset. The
+    file's ``listen.endpoints`` / ``connect.endpoints`` may be a list or zenoh's
+    mode-dependent form (``{peer: [...], router: [...]}``): then the entry of the file's
+    ``mode`` is used (none for that mode is an error). An unset ``listen.endpoints``
+    (which zenoh reports as its default dict, listening on all interfaces; a dict equal
+    to that default counts as unset) means no listener; ``options.listen`` /
+    ``options.connect`` are added to the file's.
 
     Raises:
-        TransportError: no endpoint at all, or a config file relying on defaults.
+        TransportError: no endpoint at all, a config file relying on defaults, or a
+            mode-dependent endpoint dict without an entry for the file's mode.
     """
     if options.config_file is not None:
         path = Path(options.config_file)
@@ -116,14 +123,14 @@ def zenoh_config(options: NetworkOptions) -> zenoh.Config:
                 f"zenoh config file {path} leaves {', '.join(k.replace('/', '.') for k in missing)} unset; "
                 "refusing zenoh's defaults (they listen on all interfaces and scout by multicast): set them "
                 "explicitly, e.g. mode: \"peer\", scouting: {multicast: {enabled: false}}")
-        file_listen = json.loads(cfg.get_json("listen/endpoints"))
-        file_connect = json.loads(cfg.get_json("connect/endpoints"))
-        has_listen = isinstance(file_listen, list) and len(file_listen) > 0
-        if not (has_listen or file_connect or options.listen or options.connect):
+        mode = json.loads(cfg.get_json("mode"))
+        file_listen = _file_endpoints(cfg, path, "listen", mode)
+        file_connect = _file_endpoints(cfg, path, "connect", mode)
+        if not (file_listen or file_connect or options.listen or options.connect):
             raise TransportError(f"zenoh config file {path} sets no listen/connect endpoints (and none were given "
                                  "with --listen/--connect); refusing zenoh's default listeners")
-        listen = (list(file_listen) if has_listen else []) + list(options.listen)
-        connect = list(file_connect or []) + list(options.connect)
+        listen = file_listen + list(options.listen)
+        connect = file_connect + list(options.connect)
         fill = {"scouting/gossip/enabled": "false",
                 "connect/timeout_ms": str(int(options.connect_timeout * 1000)),
                 "connect/retry": _RETRY}
@@ -158,6 +165,36 @@ def zenoh_config(options: NetworkOptions) -> zenoh.Config:
     cfg.insert_json5("listen/endpoints", json.dumps(listen))
     cfg.insert_json5("connect/endpoints", json.dumps(connect))
     return cfg
+
+
+def _file_endpoints(cfg: zenoh.Config, path: Path, role: str, mode: str) -> list:
+    """The ``role`` (``listen`` / ``connect``) endpoints a config file sets for ``mode``:
+    its list, or the ``mode`` entry of zenoh's mode-dependent form ``{peer: [...], ...}``;
+    ``[]`` when the file leaves them unset (zenoh then reports its built-in default, which
+    fingergait never uses). Raises :class:`TransportError` when a mode-dependent dict has
+    no entry for ``mode``, or the value is neither a list nor such a dict."""
+    key = f"{role}/endpoints"
+    value = json.loads(cfg.get_json(key))
+    if value is None:
+        return []
+    if isinstance(value, list):
+        return list(value)
+    if isinstance(value, dict):
+        # an unset value reads as zenoh's default; building a Config only to read that
+        # default opens no session
+        if value == json.loads(zenoh.Config().get_json(key)):
+            return []
+        if mode not in value:
+            raise TransportError(f"zenoh config file {path}: {role}.endpoints is mode-dependent "
+                                 f"({', '.join(sorted(value))}) but has no entry for its mode {mode!r}: add "
+                                 f"{mode}: [...] or write {role}.endpoints as a list")
+        entry = value[mode]
+        if not isinstance(entry, list):
+            raise TransportError(f"zenoh config file {path}: {role}.endpoints.{mode} must be a list of endpoints, "
+                                 f"got {entry!r}")
+        return list(entry)
+    raise TransportError(f"zenoh config file {path}: {role}.endpoints must be a list of endpoints (or zenoh's "
+                         f"mode-dependent {{peer: [...], ...}}), got {value!r}")
 
 
 #: Protocols that need certificates under ``transport.link.tls``.

@@ -225,3 +225,25 @@ def test_the_plant_only_logs_when_a_rejoined_controller_does_not_answer(caplog):
     bad = stub(TransportError("the controller runs in 'realtime' mode"))
     PlantService._check_rejoined(bad)
     assert isinstance(bad._check_error, TransportError)
+
+
+def test_a_config_file_with_mode_dependent_endpoints_uses_the_entry_of_its_mode(tmp_path):
+    """zenoh's `{endpoints: {peer: [...], router: [...]}}` form: the entry of the file's
+    mode is used (never silently dropped), a missing entry is a clear error."""
+    base = '{mode: "peer", scouting: {multicast: {enabled: false}}, '
+    path = write(tmp_path, base + 'listen: {endpoints: {peer: ["tcp/127.0.0.1:17461"], router: '
+                                  '["tcp/127.0.0.1:17000"]}}, connect: {endpoints: ["tcp/127.0.0.1:17462"]}}')
+    cfg = zenoh_config(NetworkOptions(config_file=path))
+    assert cfg_value(cfg, "listen/endpoints") == ["tcp/127.0.0.1:17461"]
+    assert cfg_value(cfg, "connect/endpoints") == ["tcp/127.0.0.1:17462"]
+    path = write(tmp_path, base + 'listen: {endpoints: {peer: ["tcp/127.0.0.1:17461"]}}}')  # nothing else
+    cfg = zenoh_config(NetworkOptions(config_file=path, listen=("tcp/127.0.0.1:17463",)))
+    assert cfg_value(cfg, "listen/endpoints") == ["tcp/127.0.0.1:17461", "tcp/127.0.0.1:17463"]
+    path = write(tmp_path, base + 'connect: {endpoints: {peer: ["tcp/127.0.0.1:17462"]}}}')
+    cfg = zenoh_config(NetworkOptions(config_file=path))
+    assert cfg_value(cfg, "connect/endpoints") == ["tcp/127.0.0.1:17462"]
+    assert cfg_value(cfg, "listen/endpoints") == []  # unset in the file: no listener (not zenoh's default)
+    path = write(tmp_path, base + 'listen: {endpoints: {router: ["tcp/127.0.0.1:17461"]}}}')
+    with pytest.raises(TransportError, match=r"listen.endpoints is mode-dependent \(router\) but has no entry for "
+                                             r"its mode 'peer'"):
+        zenoh_config(NetworkOptions(config_file=path))
