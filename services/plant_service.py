@@ -101,7 +101,8 @@ class PlantOptions:
 
     Attributes:
         mode: ``"lockstep"`` or ``"realtime"``.
-        peer_timeout: Wait for the controller at the start.
+        peer_timeout: Wait for the controller at the start (its liveliness token, then its
+            subscription to the observations).
         command_timeout: Lockstep: longest wait for one command.
         resend_interval: Lockstep: re-publish the observation after this long without an answer.
         late_after: Realtime: a command is accepted until this long after its tick's
@@ -252,7 +253,8 @@ class PlantService:
 
     # ------------------------------------------------------------------ handshake
     def wait_for_controller(self) -> None:
-        """Wait for the controller's liveliness token and check its settings."""
+        """Wait for the controller's liveliness token, check its settings, then wait for its
+        subscription to the observations (each wait at most ``peer_timeout`` [s])."""
         deadline = time.monotonic() + self.opt.peer_timeout
         while not self.controller.alive.wait(0.05):
             self.serve_queries()
@@ -261,11 +263,10 @@ class PlantService:
                                      f"{self.opt.peer_timeout:g} s; {self.node.hint('controller')}")
         self._check_controller()
         self._watch_controller()
-        deadline = time.monotonic() + 5.0
-        while not self.pub_obs.matching:
-            if time.monotonic() > deadline:
-                raise TransportError(f"the controller does not subscribe to {self.keys.observation}")
-            time.sleep(0.01)
+        if not self.pub_obs.wait_matching(self.opt.peer_timeout):
+            raise ReceiveTimeout(f"the controller's liveliness token is there, but nothing subscribes to "
+                                 f"{self.keys.observation} within {self.opt.peer_timeout:g} s (--peer-timeout); "
+                                 f"{self.node.hint('controller')}")
 
     def _check_controller(self) -> None:
         self._verify_controller(self._query_controller())

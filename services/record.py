@@ -76,7 +76,9 @@ HEADER_FIELDS: tuple[tuple[str, int, int, str, str], ...] = (
     ("length", 52, 4, "uint32", "payload length [bytes]"),
 )
 _FIELD = {name: (offset, size) for name, offset, size, _, _ in HEADER_FIELDS}
-assert sum(f[2] for f in HEADER_FIELDS) == codec.HEADER_SIZE, "HEADER_FIELDS out of date with stack.codec"
+if sum(f[2] for f in HEADER_FIELDS) != codec.HEADER_SIZE:
+    raise RuntimeError(f"services.record.HEADER_FIELDS ({sum(f[2] for f in HEADER_FIELDS)} bytes) is out of date with "
+                       f"stack.codec's header ({codec.HEADER_SIZE} bytes)")
 RIG_OFFSET = _FIELD["rig"][0]
 WALL_TIME_OFFSET = _FIELD["wall_time"][0]
 

@@ -22,8 +22,10 @@ observations / commands: use another rig name (``--rig replay0``) next to a live
 
 It listens on ``tcp/127.0.0.1:7447`` by default (like the plant, so ``fingergait monitor``
 with its defaults connects), waits up to ``--wait`` seconds for a first subscriber (a
-monitor, a recorder), then publishes; after the last message it keeps the session open
-for ``--linger`` seconds so that queued messages go out, and exits.
+monitor, a recorder; zenoh's matching listeners: no polling), then publishes; after the
+last message it keeps the session open for ``--linger`` seconds and exits. The linger is
+a best-effort delay for messages still queued in zenoh, not a delivery guarantee (zenoh
+reports no delivery to a publisher).
 """
 
 from __future__ import annotations
@@ -43,7 +45,7 @@ from stack.codec import CodecError
 
 from .record import (RIG_OFFSET, WALL_TIME_OFFSET, iter_recording, is_telemetry, recording_metadata,
                      rig_of_topic)
-from .transport import Node, ReceiveTimeout, TransportError
+from .transport import Node, ReceiveTimeout, TransportError, wait_matching
 
 log = logging.getLogger("fingergait.replay")
 
@@ -144,14 +146,11 @@ class Replay:
 
     def wait_for_subscriber(self, timeout: float) -> None:
         """Return once any subscriber matches one of the keys; ReceiveTimeout after ``timeout`` [s]."""
-        deadline = time.monotonic() + timeout
-        while not any(p.matching for p in self.publishers.values()):
-            if time.monotonic() > deadline:
-                raise ReceiveTimeout(
-                    f"no subscriber to fingergait/{self.rig}/** within {timeout:g} s; start e.g. "
-                    f"`fingergait monitor --rig {self.rig}` linked with this process "
-                    f"({self.node.options.where}), or --wait 0 to publish anyway")
-            time.sleep(0.02)
+        if not wait_matching(list(self.publishers.values()), timeout):
+            raise ReceiveTimeout(
+                f"no subscriber to fingergait/{self.rig}/** within {timeout:g} s; start e.g. "
+                f"`fingergait monitor --rig {self.rig}` linked with this process "
+                f"({self.node.options.where}), or --wait 0 to publish anyway")
 
     def run(self) -> ReplayStats:
         """Publish everything once; returns the figures."""
@@ -194,7 +193,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--wait", type=float, default=30.0,
                    help="wait this long for a first subscriber before publishing [s] (0: do not wait; default 30)")
     p.add_argument("--linger", type=float, default=0.5,
-                   help="keep the session open this long after the last message [s] (default 0.5)")
+                   help="keep the session open this long after the last message [s] (default 0.5): a best-effort "
+                        "delay for messages still queued in zenoh, not a delivery guarantee")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -225,7 +225,7 @@ def main(args: argparse.Namespace) -> int:
             replay.wait_for_subscriber(args.wait)
         stats = replay.run()
         if args.linger > 0:
-            time.sleep(args.linger)  # let the queued messages go out before closing
+            time.sleep(args.linger)  # best-effort delay (documented in --linger): zenoh reports no delivery
         log.info("replayed %d messages on %d keys: %.2f s recorded in %.2f s%s", stats.messages, stats.channels,
                  stats.recorded_s, stats.wall_s,
                  f" ({stats.passed_through} not fingergait messages, passed unchanged)" if stats.passed_through else "")

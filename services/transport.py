@@ -278,7 +278,8 @@ class Inbox:
     """Bounded FIFO between zenoh callback threads (which only append) and one consumer.
 
     When full, the oldest item is dropped (counted in :attr:`overflow`): a callback never
-    blocks.
+    waits for the consumer (pushes of concurrent callbacks are serialised by a lock, so
+    the bound and the count hold with several links delivering at once).
 
     Args:
         capacity: Maximum number of items kept.
@@ -292,16 +293,18 @@ class Inbox:
         self.key = key
         self.overflow = 0
         self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._push_lock = threading.Lock()  # callbacks of several links: one check-drop-append at a time
 
     def push(self, item) -> None:
-        """Append (callback side; never blocks)."""
-        if self._q.qsize() >= self.capacity:
-            try:
-                self._q.get_nowait()
-                self.overflow += 1
-            except queue.Empty:
-                pass
-        self._q.put(item)
+        """Append (callback side; only waits for another callback's push, never for the consumer)."""
+        with self._push_lock:
+            if self._q.qsize() >= self.capacity:
+                try:
+                    self._q.get_nowait()
+                    self.overflow += 1
+                except queue.Empty:  # the consumer took it meanwhile: nothing to drop
+                    pass
+            self._q.put(item)
 
     def get(self, timeout: float):
         """The oldest item, or ``None`` after ``timeout`` [s] (0: do not wait)."""
@@ -412,6 +415,41 @@ class Publisher:
     def matching(self) -> bool:
         """Whether a subscriber matches (``matching_status`` is an object: read ``.matching``)."""
         return bool(self._pub.matching_status.matching)
+
+    def wait_matching(self, timeout: float) -> bool:
+        """Wait until a subscriber matches, at most ``timeout`` [s]; returns whether one does."""
+        return wait_matching([self], timeout)
+
+    def _on_matching(self, matched: threading.Event):
+        """Declare a matching listener that sets ``matched`` when a subscriber matches;
+        returns it (undeclare it when done)."""
+        def on_status(status) -> None:
+            if status.matching:
+                matched.set()
+
+        try:
+            return self._pub.declare_matching_listener(zenoh.handlers.Callback(on_status))
+        except zenoh.ZError as exc:
+            raise TransportError(f"matching listener on {self.key}: {exc}") from None
+
+
+def wait_matching(publishers: list[Publisher], timeout: float) -> bool:
+    """Wait until a subscriber matches any of ``publishers``, at most ``timeout`` [s]
+    (zenoh matching listeners set an event: no polling); returns whether one does."""
+    matched = threading.Event()
+    listeners = []
+    try:
+        for pub in publishers:
+            listeners.append(pub._on_matching(matched))
+        if any(pub.matching for pub in publishers):  # matched before the listeners were declared
+            return True
+        return matched.wait(timeout) or any(pub.matching for pub in publishers)
+    finally:
+        for listener in listeners:
+            try:
+                listener.undeclare()
+            except zenoh.ZError as exc:
+                log.debug("zenoh undeclare of a matching listener: %s", exc)
 
 
 # ---------------------------------------------------------------------- node

@@ -176,12 +176,7 @@ def assert_equals_in_process(summary: dict, series: dict, argv: list[str]):
 
 
 def wait_matching(publisher, timeout: float) -> None:
-    """Block until ``publisher`` has a matching subscriber, at most ``timeout`` [s]."""
-    import time
-
-    tick = threading.Event()
-    deadline = time.monotonic() + timeout
-    while not publisher.matching:
-        if time.monotonic() > deadline:
-            raise AssertionError(f"no subscriber matched {publisher.key} within {timeout} s")
-        tick.wait(0.005)
+    """Block until ``publisher`` has a matching subscriber, at most ``timeout`` [s]
+    (zenoh's matching listener: no polling)."""
+    if not publisher.wait_matching(timeout):
+        raise AssertionError(f"no subscriber matched {publisher.key} within {timeout} s")

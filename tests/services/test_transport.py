@@ -247,3 +247,45 @@ def test_a_config_file_with_mode_dependent_endpoints_uses_the_entry_of_its_mode(
     with pytest.raises(TransportError, match=r"listen.endpoints is mode-dependent \(router\) but has no entry for "
                                              r"its mode 'peer'"):
         zenoh_config(NetworkOptions(config_file=path))
+
+
+def test_wait_matching_returns_when_a_subscriber_appears_and_false_after_the_timeout():
+    import threading
+    import time
+
+    port = free_port()
+    a = Node("match", "plant", loopback(port, "listen"))
+    b = Node("match", "controller", loopback(port, "connect"))
+    try:
+        pub = a.publisher(a.keys.observation, lockstep=True)
+        t0 = time.monotonic()
+        assert pub.wait_matching(0.3) is False
+        assert 0.25 <= time.monotonic() - t0 < 5.0
+        timer = threading.Timer(0.2, lambda: b.subscribe(b.keys.observation))
+        timer.start()
+        assert pub.wait_matching(10.0) is True and pub.matching
+        timer.join(5.0)
+        assert pub.wait_matching(0.0) is True  # already matched: no wait
+    finally:
+        assert b.close(5.0) and a.close(5.0)
+
+
+def test_concurrent_pushes_into_a_full_inbox_keep_the_bound_and_count_every_drop():
+    import threading
+
+    box = Inbox(4, "k")
+    n, threads = 5000, 4
+    start = threading.Barrier(threads)
+
+    def push(base):
+        start.wait(10.0)
+        for i in range(n):
+            box.push(base + i)
+
+    workers = [threading.Thread(target=push, args=(j * n,)) for j in range(threads)]
+    for w in workers:
+        w.start()
+    for w in workers:
+        w.join(30.0)
+    left = box.drain(0)
+    assert len(left) == 4 and box.overflow + len(left) == n * threads
