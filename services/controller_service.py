@@ -7,7 +7,9 @@ newest valid observation (older queued ones are dropped and counted as stale, in
 ones as rejected). A repeated
 tick (the lockstep plant re-publishes while waiting) is answered with the cached command,
 so the controller steps once per tick. A new epoch (plant reset) starts a new
-controller, with the solver chosen through ``controller/config?solver=NAME`` if any.
+controller, with the solver chosen through ``controller/config?solver=NAME`` if any; a
+run joined again within its epoch (a rejoin after a stray, a plant that came back, see
+below) keeps the solver it ran with.
 
 Faults:
 
@@ -34,6 +36,19 @@ Faults:
   timed waits of :data:`_IDLE_WAIT`, no busy loop) for a plant to come back, up to
   ``plant_return_timeout`` (default: unbounded). A plant that starts at tick 0 starts a
   new run; one that resumes at a later tick (a frozen plant continued) is joined.
+* **An event of another run** (an ``EVENT`` whose epoch is not the current run's: a
+  replay onto this rig's name, a stray): ignored, counted (``ignored_events``) and
+  logged (the first, then every 1000th). With no run going (none yet, or the plant went
+  away) any event counts: a plant that aborts before its first observation was answered.
+* **Diagnostics that cannot go on the wire.** The wire format allows NaN but not ±inf
+  in the diagnostics; a valid but extreme observation (e.g. a joint angle of 1e155 rad:
+  the manipulability Q overflows to −inf) is still answered, with those entries sent as
+  NaN (counted in ``diag_sanitised``). A command or telemetry message that still cannot
+  be encoded (:class:`~stack.codec.CodecError`) is counted in ``encode_errors``; the
+  command then goes out with all diagnostics NaN, the telemetry of that tick is skipped
+  (torques that cannot be encoded, which the controller never returns, leave the tick
+  unanswered). Each is logged naming the observation (epoch, tick) that caused it, the
+  first time and then every 1000th.
 * **Timeouts.** ``peer_timeout``: no observation at all since the start.
   ``idle_timeout``: a plant is present (its token is there) but sends no observation
   for this long — measured from the last observation, or from the plant's return. A
@@ -44,7 +59,8 @@ Telemetry (every answered tick, DROP) carries the controller's diagnostics and i
 counters: all numeric entries of the controller's ``counters`` (``lp_fail``,
 ``qp_fail``, ``lp_repaired``, ``gaits``, ``gait_aborts``, ...; integer ones summed over
 the controllers of one run, i.e. across resyncs, other numbers from the current one) and the service's (``rejected``,
-``stale``, ``duplicates``, ``resyncs``, ``answered``), as far as the wire format has
+``stale``, ``duplicates``, ``resyncs``, ``answered``, ``diag_sanitised``, ``encode_errors``,
+``ignored_events``), as far as the wire format has
 fields for them (:data:`stack.codec.TRANSPORT_FIELDS`); all of them are in the
 ``controller/config`` reply (``counters``).
 
@@ -66,10 +82,12 @@ import time
 from collections import Counter
 from dataclasses import dataclass
 
+import numpy as np
+
 from stack import codec
 from stack.codec import CodecError, Event, Kind
 from stack.config import ConfigError, ControllerConfig
-from stack.controller import DualStageController
+from stack.controller import DIAG_FIELDS, DualStageController
 from stack.experiment import ExperimentSpec, controller_config, plant_config
 from stack.model import HandModel
 
@@ -87,6 +105,18 @@ _IDLE_WAIT = 0.1
 #: ``stale_rejoin`` only this much later [s] (a lockstep re-send, ``resend_interval``
 #: 0.5 s by default; not a burst of copies).
 _RESEND_MIN = 0.1
+#: Repeated problems of one kind (sanitised diagnostics, encoding errors, ignored events)
+#: are logged the first time and then every this many-th time (all are counted).
+_LOG_EVERY = 1000
+#: Epochs whose solver is remembered (a run joined again within its epoch keeps it).
+_SOLVER_EPOCHS = 8
+#: Name of each entry of the diagnostics vector (``Q``, ``pose_error[3]``, ...).
+_DIAG_NAMES = tuple(name if n == 1 else f"{name}[{i}]" for name, n in DIAG_FIELDS for i in range(n))
+
+
+def _log_now(count: int) -> bool:
+    """Whether the ``count``-th occurrence of a repeated problem is logged."""
+    return count == 1 or count % _LOG_EVERY == 0
 
 
 @dataclass(frozen=True)
@@ -162,6 +192,10 @@ class ControllerService:
         self.answered = 0
         self.resyncs = 0
         self.rejoins = 0
+        self.diag_sanitised = 0  # answered ticks whose ±inf diagnostics were sent as NaN
+        self.encode_errors = 0  # command / telemetry messages that could not be encoded
+        self.ignored_events = 0  # events of another epoch than the current run's
+        self._run_solvers: dict[int, str] = {}  # the solver of each recent epoch's run
         self._stale_run = 0  # observations in a row older than the newest answered (a live stream's)
         self._stale_last: tuple[int, int, float] | None = None  # (epoch, tick, arrival) of the last stale one
         self.controller: DualStageController | None = None
@@ -184,7 +218,8 @@ class ControllerService:
                 "fingerprint": self.fingerprint, "epoch": self.epoch, "last_tick": self.last_tick,
                 "answered": self.answered, "rejected": self.rejected.total, "stale": self.stale,
                 "duplicates": self.duplicates, "resyncs": self.resyncs, "resync_gap": self.opt.resync_gap,
-                "rejoins": self.rejoins,
+                "rejoins": self.rejoins, "diag_sanitised": self.diag_sanitised,
+                "encode_errors": self.encode_errors, "ignored_events": self.ignored_events,
                 "running": self.controller is not None, "plant_present": self.plant.alive.is_set(),
                 "counters": self.counters(), "solvers": ["proxsuite", "piqp", "exact"],
                 "rejected_by_reason": dict(self.rejected.by_reason),
@@ -202,7 +237,8 @@ class ControllerService:
                 elif isinstance(v, numbers.Real):
                     total[k] = float(v)
         return {**total, "rejected": self.rejected.total, "stale": self.stale, "duplicates": self.duplicates,
-                "resyncs": self.resyncs, "answered": self.answered,
+                "resyncs": self.resyncs, "answered": self.answered, "diag_sanitised": self.diag_sanitised,
+                "encode_errors": self.encode_errors, "ignored_events": self.ignored_events,
                 "realtime": 1.0 if self.opt.mode == "realtime" else 0.0}
 
     def serve_queries(self) -> None:
@@ -219,7 +255,8 @@ class ControllerService:
                     req.reply_error(str(exc))
                     continue
                 self.next_solver = params["solver"]
-                log.info("solver %s from the next run (plant reset) on", self.next_solver)
+                log.info("solver %s from the next run (plant reset) on; the current run keeps %s", self.next_solver,
+                         self.solver)
             req.reply(codec.encode_info(self.settings(), self.rig, tick=max(self.last_tick, 0),
                                         epoch=max(self.epoch, 0)))
 
@@ -283,6 +320,7 @@ class ControllerService:
         if event == Event.RUN_END and self.opt.serve:
             log.info("run %d ended (%d commands sent); serving the next one", self.epoch, self.answered)
             self._forget_run()
+            self._run_solvers.clear()  # that run is over: nothing resumes it
             return None
         return self._finish(event)
 
@@ -303,6 +341,9 @@ class ControllerService:
         self._retired = Counter()
 
     def _event(self, wait: float = 0.0) -> Event | None:
+        """The first valid event of the current run queued (waiting up to ``wait`` [s] for
+        one), or ``None``; invalid ones are rejected, those of another epoch ignored (see
+        the module docstring)."""
         item = self.events.get(wait)
         while item is not None:
             try:
@@ -310,7 +351,13 @@ class ControllerService:
             except CodecError as exc:
                 self.rejected.add("event", exc)
             else:
-                return msg.event
+                if self.controller is None or msg.header.epoch == self.epoch:
+                    return msg.event
+                self.ignored_events += 1
+                if _log_now(self.ignored_events):
+                    log.warning("ignoring event %s of epoch %d (tick %d): the current run is epoch %d (a replay onto "
+                                "this rig's name, or a stray); %d such events so far", msg.event.name,
+                                msg.header.epoch, msg.header.tick, self.epoch, self.ignored_events)
             item = self.events.get(0)
         return None
 
@@ -375,16 +422,71 @@ class ControllerService:
             self._resync(h.tick)
         self._stale_run, self._stale_last = 0, None
         cmd, diag = self.controller.step(msg.observation)
-        v = diag.to_vector()
-        self._cached = codec.encode_command(cmd, v, self.rig, sim_time=h.sim_time, epoch=h.epoch)
-        self.pub_cmd.put(self._cached)
+        v = self._sanitised(diag.to_vector(), h)
         self.last_tick = h.tick
+        self._cached = self._encode_command(cmd, v, h)
+        if self._cached is None:
+            return
+        self.pub_cmd.put(self._cached)
         self.answered += 1
-        self.pub_tel.put(codec.encode_telemetry(v, wire_fields(self.counters()), self.rig, tick=h.tick,
-                                                sim_time=h.sim_time, epoch=h.epoch))
+        try:
+            tel = codec.encode_telemetry(v, wire_fields(self.counters()), self.rig, tick=h.tick, sim_time=h.sim_time,
+                                         epoch=h.epoch)
+        except CodecError as exc:
+            self._encode_error("telemetry", exc, h, "its telemetry is skipped")
+            return
+        self.pub_tel.put(tel)
+
+    def _sanitised(self, v: np.ndarray, h) -> np.ndarray:
+        """The diagnostics vector ``v`` with ±inf entries as NaN (the wire format allows
+        NaN, not ±inf), counted in ``diag_sanitised``; ``h``: the observation's header."""
+        bad = np.isinf(v)
+        if not bad.any():
+            return v
+        v = np.where(bad, np.nan, v)
+        self.diag_sanitised += 1
+        if _log_now(self.diag_sanitised):
+            log.warning("observation epoch %d, tick %d: the controller's diagnostics %s are ±inf (an extreme "
+                        "observation, e.g. a joint angle far out of range); answered with them as NaN (%d such ticks "
+                        "so far: diag_sanitised; logged the first time and every %dth)", h.epoch, h.tick,
+                        ", ".join(_DIAG_NAMES[i] for i in np.flatnonzero(bad)), self.diag_sanitised, _LOG_EVERY)
+        return v
+
+    def _encode_command(self, cmd, v: np.ndarray, h) -> bytes | None:
+        """The COMMAND answering the observation of header ``h``; if it cannot be encoded,
+        the same torques with all diagnostics NaN, or ``None`` (not answerable: torques that
+        cannot be encoded), counted in ``encode_errors`` and logged."""
+        try:
+            return codec.encode_command(cmd, v, self.rig, sim_time=h.sim_time, epoch=h.epoch)
+        except CodecError as exc:
+            first = exc
+        try:
+            data = codec.encode_command(cmd, np.full_like(v, np.nan), self.rig, sim_time=h.sim_time, epoch=h.epoch)
+        except CodecError as exc:
+            self._encode_error("command", first, h, f"the tick is not answered ({exc})")
+            return None
+        self._encode_error("command", first, h, "answered with all diagnostics NaN")
+        return data
+
+    def _encode_error(self, what: str, exc: CodecError, h, outcome: str) -> None:
+        self.encode_errors += 1
+        if _log_now(self.encode_errors):
+            log.error("observation epoch %d, tick %d: cannot encode the %s (%s); %s (%d encoding errors so far: "
+                      "encode_errors; logged the first time and every %dth)", h.epoch, h.tick, what, exc, outcome,
+                      self.encode_errors, _LOG_EVERY)
 
     def _new_run(self, epoch: int, tick: int) -> None:
-        self.solver = self.next_solver
+        """A fresh controller for the run of ``epoch``, starting (``tick`` 0) or joining it.
+        A run joined again within its epoch keeps the solver it ran with; only a new run
+        (a new epoch, or tick 0) takes ``next_solver``."""
+        if tick != 0 and epoch in self._run_solvers:
+            self.solver = self._run_solvers[epoch]
+        else:
+            self.solver = self.next_solver
+            self._run_solvers.pop(epoch, None)
+            self._run_solvers[epoch] = self.solver
+            while len(self._run_solvers) > _SOLVER_EPOCHS:
+                del self._run_solvers[next(iter(self._run_solvers))]
         self.controller = DualStageController(dataclasses.replace(self.config, solver=self.solver), self.model)
         self.epoch = epoch
         self.last_tick = -1

@@ -519,7 +519,14 @@ class PlantService:
 
     # ------------------------------------------------------------------ result
     def _summary_spec(self) -> ExperimentSpec:
-        solver = self.controller_info.get("next_solver") or self.controller_info.get("solver")
+        """The spec with the solver the controller runs this epoch with: the one in use if
+        its settings were read during this epoch's run (a rejoin check), else the one it
+        starts the next run with (the handshake before the run)."""
+        info = self.controller_info
+        if info.get("running") and info.get("epoch") == self.epoch:
+            solver = info.get("solver")
+        else:
+            solver = info.get("next_solver") or info.get("solver")
         if solver and solver != self.spec.controller.solver:
             return dataclasses.replace(self.spec, controller=dataclasses.replace(self.spec.controller, solver=solver))
         return self.spec
