@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,18 @@ import numpy as np
 DIGEST_FIELDS = ("object", "solver", "gaits", "duration_s", "rotation_rad", "max_position_error_m",
                  "max_orientation_error_rad", "dropped", "gait_count", "qdot_positive_fraction",
                  "quality_gain_mean", "tick_us")
+
+
+def check_output_folder(out: Path, flag: str = "--out") -> None:
+    """Before a run: create the output folder ``out`` and check that it can be written;
+    else a ValueError naming ``flag``."""
+    out = Path(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"{flag} {out}: cannot create the output folder: {exc.strerror or exc}") from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise ValueError(f"{flag} {out}: the output folder is not writable")
 
 
 def write_run(out: Path, summary: dict, series: dict) -> None:

@@ -593,7 +593,7 @@ def main(args: argparse.Namespace) -> int:
     """Entry point of ``fingergait plant`` (exit code)."""
     from .cli import build_spec
     from .options import network_options
-    from .outputs import print_digest, write_run
+    from .outputs import check_output_folder, print_digest
     from .signals import EXIT_SIGINT, EXIT_SIGTERM, Terminated, install
 
     install()
@@ -603,6 +603,7 @@ def main(args: argparse.Namespace) -> int:
                            hold_damping=args.hold_damping, hold_stiffness=args.hold_stiffness,
                            hold_time=args.hold_time, hold_release=args.hold_release)
     out = args.out if args.out is not None else Path(f"runs/{args.rig}-{args.mode}")
+    check_output_folder(out)  # before anything runs, not when the run is over
     node = Node(args.rig, "plant", network_options(args))
     service = None
     code = 1
@@ -611,11 +612,11 @@ def main(args: argparse.Namespace) -> int:
         log.info("plant ready: rig %s, %s, %d ticks of %.1f ms (%s)", args.rig, options.mode, service.n,
                  service.dt * 1e3, node.options.where)
         result = service.run()
-        write_run(out, result.summary, result.series)
-        if not args.quiet:
-            print_digest(result.summary, out)
+        if _write(out, result, "the run"):
+            if not args.quiet:
+                print_digest(result.summary, out)
+            code = 0
         service.wait_controller_gone(2.0)
-        code = 0
     except (KeyboardInterrupt, Terminated) as exc:
         code = EXIT_SIGTERM if isinstance(exc, Terminated) else EXIT_SIGINT
         log.warning("interrupted (%s)", exc or "SIGINT")
@@ -628,10 +629,21 @@ def main(args: argparse.Namespace) -> int:
     return code
 
 
-def _abort(service: PlantService | None, out) -> None:
-    """Tell the controller and write what was recorded (``completed: false``)."""
+def _write(out: Path, result: RunResult, what: str) -> bool:
+    """Write ``result`` into the output folder ``out``; an error (full disk, a file in the
+    way) is logged naming ``--out``. Returns whether it was written."""
     from .outputs import write_run
 
+    try:
+        write_run(out, result.summary, result.series)
+    except OSError as exc:
+        log.error("--out %s: cannot write %s: %s", out, what, exc)
+        return False
+    return True
+
+
+def _abort(service: PlantService | None, out) -> None:
+    """Tell the controller and write what was recorded (``completed: false``)."""
     if service is None:
         return
     try:
@@ -644,5 +656,5 @@ def _abort(service: PlantService | None, out) -> None:
         except (ValueError, IndexError) as exc:
             log.warning("no summary of the partial run: %s", exc)
             return
-        write_run(out, result.summary, result.series)
-        print(f"wrote the partial run ({service.rec.i} ticks) to {out}", file=sys.stderr)
+        if _write(out, result, f"the partial run ({service.rec.i} ticks)"):
+            print(f"wrote the partial run ({service.rec.i} ticks) to {out}", file=sys.stderr)
