@@ -18,7 +18,8 @@ Subcommands:
 
 ``run`` and ``demo`` leave in their output folder: summary.json, timeseries.npz, spec.json,
 the plots (services.plots), video.mp4 (services.video; --no-plots / --no-video switch them
-off) and report.md / report.html (services.report). Exit code 3: the run succeeded but the
+off) and report.md / report.html (services.report). Exit code 2: bad input (an option, a
+file or a setting; the message names it). Exit code 3: the run succeeded but the
 requested video could not be rendered (no headless OpenGL; the message names the packages).
 """
 
@@ -131,8 +132,8 @@ def _view_parsers(sub) -> None:
     pv.add_argument("--at", type=float, metavar="T", help="write the frame at run time T [s] as a PNG instead")
     pv.add_argument("--fps", type=float, default=30.0, help="frame rate [1/s] (default 30)")
     pv.add_argument("--speed", type=float, default=1.0, help="run seconds per video second (default 1)")
-    pv.add_argument("--width", type=int, default=640)
-    pv.add_argument("--height", type=int, default=480)
+    pv.add_argument("--width", type=int, default=640, help="frame width [pixels] (16 to 8192, default 640)")
+    pv.add_argument("--height", type=int, default=480, help="frame height [pixels] (16 to 8192, default 480)")
     pc = sub.add_parser("compare", help="compare output folders: one table and overlaid plots (e.g. Fig. 5)")
     pc.add_argument("run_dirs", type=Path, nargs="+", metavar="DIR", help="output folders of run / demo")
     pc.add_argument("--out", type=Path, default=Path("runs/compare"), help="output folder (default runs/compare)")
@@ -237,13 +238,18 @@ def views(out: Path, plots: bool = True, video: bool = True, fps: float = 30.0, 
 
     ``fresh``: the folder holds a new run, so plots and video of an earlier run in it are
     removed even when not remade; otherwise (``fingergait report``) those kept are linked.
-    Returns 0, or 3 when the video was requested but could not be rendered (the report
-    and plots are written all the same, and the reason is printed on stderr)."""
+    ``fps`` [1/s] and ``speed`` (run seconds per video second) are checked before anything
+    is written (a ValueError naming ``--video-fps`` / ``--video-speed``). Returns 0, or 3
+    when the video was requested but could not be rendered for want of a working OpenGL
+    backend (:class:`~services.video.RenderUnavailable`: the report and plots are written
+    all the same, and the reason is printed on stderr)."""
     from .plots import PLOTS, write_plots
     from .report import write_report
     from .video import RenderUnavailable, write_video
 
     out = Path(out)
+    if video:
+        _check_video(fps, speed, _run_time(out))
     if fresh:
         for name in [n for n, _ in PLOTS] + ["video.mp4"]:
             (out / name).unlink(missing_ok=True)
@@ -258,7 +264,7 @@ def views(out: Path, plots: bool = True, video: bool = True, fps: float = 30.0, 
         try:
             info = write_video(out, fps=fps, speed=speed, progress=True)
             written.append(f"{info.path.name} ({info.frames} frames, {info.render_fps:.0f} frames/s, {info.backend})")
-        except (RenderUnavailable, ValueError) as exc:
+        except RenderUnavailable as exc:
             error, code = str(exc), 3
             (out / "video.mp4").unlink(missing_ok=True)
             print(error, file=sys.stderr)
@@ -273,23 +279,49 @@ def _views_of(args: argparse.Namespace) -> int:
                  speed=args.video_speed, command=_command_line())
 
 
-def _check_outputs(args: argparse.Namespace) -> None:
-    """Before a run: its output folder can be written and the video settings are valid
-    (rather than finding out when the run is over)."""
-    import os
+def _check_video(fps: float, speed: float, duration: float | None) -> None:
+    """``--video-fps`` / ``--video-speed`` valid for a run of ``duration`` [s] (None: unknown)."""
+    from .video import check_settings
+
+    check_settings(fps, speed, duration, names=("--video-fps", "--video-speed"))
+
+
+def _run_time(run_dir: Path) -> float | None:
+    """The recorded run time of an output folder [s] (None: no timeseries.npz yet, or no
+    ticks); a timeseries without the time series ``t`` is a ValueError."""
+    path = Path(run_dir) / "timeseries.npz"
+    try:
+        with np.load(path) as z:
+            if "t" not in z.files:
+                raise ValueError(f"{path} has no time series 't' (is {run_dir} an output folder?)")
+            t = z["t"]
+    except FileNotFoundError:
+        return None
+    return float(t[-1] - t[0]) if t.size else None
+
+
+def _check_outputs(args: argparse.Namespace, duration: float | None = None) -> None:
+    """Before a run (of ``duration`` [s]): its output folder can be written and the video
+    settings are valid (rather than finding out when the run is over)."""
+    from .outputs import check_output_folder
+
+    if not args.no_video:
+        _check_video(args.video_fps, args.video_speed, duration)
+    check_output_folder(Path(args.out))
+
+
+def _check_pair(args: argparse.Namespace) -> None:
+    """Before starting the plant and controller processes: the options they get from this
+    process (``--peer-timeout``, ``--rig``) are valid, else a ValueError naming the flag."""
+    from stack.codec import CodecError, check_rig
 
     from .options import check_number
 
-    if not args.no_video:
-        check_number("--video-fps", args.video_fps)
-        check_number("--video-speed", args.video_speed)
-    out = Path(args.out)
+    check_number("--peer-timeout", args.peer_timeout, unit="s")
     try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ValueError(f"--out {out}: cannot create the output folder: {exc.strerror or exc}") from None
-    if not os.access(out, os.W_OK | os.X_OK):
-        raise ValueError(f"--out {out}: the output folder is not writable")
+        check_rig(args.rig)
+    except CodecError as exc:
+        raise ValueError(f"--rig {args.rig!r}: {exc}") from None
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -298,7 +330,9 @@ def _run(args: argparse.Namespace) -> int:
     from .outputs import print_digest, write_run
 
     spec = build_spec(args)  # validate the options before starting any process
-    _check_outputs(args)
+    if args.transport != "inproc":
+        _check_pair(args)
+    _check_outputs(args, spec.duration)
     if args.transport != "inproc":
         from .demo import run_pair
 
@@ -318,7 +352,8 @@ def _demo(args: argparse.Namespace) -> int:
     from .demo import run_pair
 
     spec = build_spec(args)
-    _check_outputs(args)
+    _check_pair(args)
+    _check_outputs(args, spec.duration)
     code = run_pair(args, args.mode)
     if code == 0:
         _write_spec(Path(args.out), spec)
@@ -335,10 +370,16 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def _video(args: argparse.Namespace) -> int:
-    from .video import RenderUnavailable, save_frame, write_video
+    from .options import check_number
+    from .video import RenderUnavailable, check_settings, check_size, save_frame, write_video
 
     if not (args.run_dir / "timeseries.npz").is_file():
         raise FileNotFoundError(f"{args.run_dir / 'timeseries.npz'} not found (is {args.run_dir} an output folder?)")
+    check_size(args.width, args.height)
+    if args.at is not None:
+        check_number("--at", args.at, zero_ok=True, unit="s")
+    else:
+        check_settings(args.fps, args.speed, _run_time(args.run_dir))
     try:
         if args.at is not None:
             path = save_frame(args.run_dir, args.at, args.out or args.run_dir / "frame.png", args.width, args.height)

@@ -51,6 +51,10 @@ TIP_GAIT_RGBA = (1.0, 0.85, 0.1, 1.0)
 ARROW_RGBA = (0.9, 0.05, 0.05, 1.0)
 STRIPE_RGBA = (0.15, 0.1, 0.1, 1.0)
 MODE_NAMES = {0: "approach", 1: "hold", 2: "gait", 3: "lost"}
+#: Most frames of one video (about 55 min at 30 frames/s): a larger count is a settings error.
+MAX_FRAMES = 100_000
+#: Frame size limits [pixels] (per side).
+MIN_SIZE, MAX_SIZE = 16, 8192
 
 
 class RenderUnavailable(RuntimeError):
@@ -357,18 +361,46 @@ class VideoInfo:
         return self.frames / self.wall_s if self.wall_s > 0 else float("nan")
 
 
+def check_size(width, height, names: tuple[str, str] = ("--width", "--height")) -> None:
+    """A frame size of integers in [:data:`MIN_SIZE`, :data:`MAX_SIZE`] pixels; else a
+    ValueError naming the option (``names``)."""
+    for name, v in zip(names, (width, height)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not MIN_SIZE <= v <= MAX_SIZE:
+            raise ValueError(f"{name} must be an integer from {MIN_SIZE} to {MAX_SIZE} [pixels], got {v!r}")
+
+
+def check_settings(fps: float, speed: float, duration: float | None = None,
+                   names: tuple[str, str] = ("--fps", "--speed")) -> None:
+    """Video settings: ``fps`` [1/s] and ``speed`` (run seconds per video second) finite
+    and > 0, and with ``duration`` (run time [s]) at most :data:`MAX_FRAMES` frames; else
+    a ValueError naming the options (``names``: the flags of fps and speed)."""
+    from .options import check_number
+
+    check_number(names[0], fps, unit="1/s")
+    check_number(names[1], speed)
+    if duration is not None and math.isfinite(duration):
+        frames = duration * fps / speed + 1
+        if frames > MAX_FRAMES:
+            raise ValueError(f"{names[0]} {fps:g} and {names[1]} {speed:g} make {frames:.3g} frames of a "
+                             f"{duration:g} s run, more than {MAX_FRAMES}: lower {names[0]} or raise {names[1]}")
+
+
 def frame_indices(t: np.ndarray, fps: float, speed: float = 1.0) -> np.ndarray:
-    """Tick index of each video frame: one frame every ``speed / fps`` seconds of run time."""
+    """Tick index of each video frame: one frame every ``speed / fps`` seconds of run time
+    (settings checked by :func:`check_settings`)."""
     t = np.asarray(t, float)
     if t.size == 0:
         return np.zeros(0, int)
+    check_settings(fps, speed, float(t[-1] - t[0]), names=("fps", "speed"))
     times = np.arange(t[0], t[-1] + 1e-9, speed / fps)
     return np.minimum(np.searchsorted(t, times - 1e-9), t.size - 1)
 
 
 def render_frames(run_dir: Path, times, width: int = 640, height: int = 480) -> list[np.ndarray]:
     """RGB frames (H, W, 3) uint8 of the run at the run times ``times`` [s] (this process);
-    a time outside the recorded ones is a ValueError."""
+    a time outside the recorded ones, or a size outside [:data:`MIN_SIZE`,
+    :data:`MAX_SIZE`] pixels, is a ValueError."""
+    check_size(width, height, ("width", "height"))
     summary, series = _load_run(run_dir)
     rp = Replay(summary, series, width, height)
     if rp.t.size == 0:
@@ -436,14 +468,15 @@ def write_video(run_dir: Path, path: Path | None = None, fps: float = 30.0, widt
                 speed: float = 1.0, progress: bool = False) -> VideoInfo:
     """Write ``video.mp4`` (or ``path``) of the run in ``run_dir``; returns what was written.
 
-    ``speed`` is run seconds per video second (frames are skipped, never interpolated);
-    ``progress``: a bar on stderr when it is a terminal. Raises :class:`RenderUnavailable`
-    when no OpenGL backend works.
+    ``fps`` [1/s]; ``speed`` is run seconds per video second (frames are skipped, never
+    interpolated); ``progress``: a bar on stderr when it is a terminal. Raises
+    :class:`RenderUnavailable` when no OpenGL backend works, ValueError on bad settings
+    (:func:`check_settings`, :func:`check_size`) or a run without ticks.
     """
     run_dir = Path(run_dir)
     path = Path(path) if path is not None else run_dir / "video.mp4"
-    if not (fps > 0 and speed > 0 and width >= 16 and height >= 16):
-        raise ValueError(f"bad video settings fps={fps} speed={speed} size={width}x{height}")
+    check_settings(fps, speed, names=("fps", "speed"))
+    check_size(width, height, ("width", "height"))
     bar = None
     if progress:
         from .progress import counter_bar

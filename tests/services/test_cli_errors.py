@@ -71,3 +71,65 @@ def test_endpoints_that_cannot_be_used(argv, words, capsys):
 def test_bad_replay_numbers(tmp_path, opt, v, capsys):
     err = _fails(["replay", str(tmp_path / "r.mcap"), opt, v], capsys)
     assert f"{opt} must be" in err
+
+
+@pytest.mark.parametrize("command", [["demo"], ["run", "--transport", "lockstep"], ["run", "--transport", "realtime"]])
+@pytest.mark.parametrize("opt, v, words", [
+    ("--peer-timeout", "-1", "--peer-timeout must be a finite number > 0 [s], got -1.0"),
+    ("--peer-timeout", "nan", "--peer-timeout must be a finite number > 0 [s], got nan"),
+    ("--rig", "a/b", "--rig 'a/b': rig: rig name must match"),
+])
+def test_demo_and_run_transport_check_what_the_children_get_before_starting_them(tmp_path, capsys, command, opt,
+                                                                                  v, words):
+    out = tmp_path / "o"
+    err = _fails([*command, "--duration", "0.1", "--no-video", "--no-plots", "--out", str(out), opt, v], capsys)
+    assert words in err and "plant pid" not in err, err
+    assert not out.exists()  # refused before anything ran or was created
+
+
+def _run_folder(path, duration: float = 1.0):
+    """A minimal output folder (enough for the option checks of report / video)."""
+    import numpy as np
+
+    from services.outputs import write_run
+
+    write_run(path, {"duration_s": duration}, {"t": np.arange(0.0, duration, 0.002)})
+    return path
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--fps", "inf"], "--fps must be a finite number > 0 [1/s], got inf"),
+    (["--fps", "0"], "--fps must be a finite number > 0"),
+    (["--speed", "nan"], "--speed must be a finite number > 0, got nan"),
+    (["--speed", "1e-300"], "--fps 30 and --speed 1e-300 make"),
+    (["--fps", "1e9"], "lower --fps or raise --speed"),
+    (["--width", "0"], "--width must be an integer from 16 to 8192 [pixels], got 0"),
+    (["--height", "100000"], "--height must be an integer from 16 to 8192 [pixels], got 100000"),
+    (["--at", "0.05", "--width", "0"], "--width must be an integer from 16 to 8192"),
+    (["--at", "nan"], "--at must be a finite number >= 0 [s], got nan"),
+])
+def test_video_options_are_checked_naming_the_flag(tmp_path, capsys, argv, words):
+    run = _run_folder(tmp_path / "run")
+    err = _fails(["video", str(run), *argv], capsys)
+    assert err.startswith("fingergait: error:") and words in err, err
+    assert not (run / "video.mp4").exists() and not (run / "frame.png").exists()
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--video-fps", "inf"], "--video-fps must be a finite number > 0 [1/s], got inf"),
+    (["--video-speed", "-2"], "--video-speed must be a finite number > 0, got -2.0"),
+    (["--video-speed", "1e-300"], "lower --video-fps or raise --video-speed"),
+])
+def test_report_video_options_are_bad_input_not_a_missing_renderer(tmp_path, capsys, argv, words):
+    """Exit code 2 naming the flag before anything is written; 3 is only for a video
+    that could not be rendered (no OpenGL)."""
+    run = _run_folder(tmp_path / "run")
+    err = _fails(["report", str(run), "--no-plots", *argv], capsys)
+    assert words in err, err
+    assert not (run / "report.md").exists() and not (run / "video.mp4").exists()
+
+
+def test_run_checks_the_video_frame_count_before_the_run(tmp_path, capsys):
+    err = _fails(["run", "--duration", "60", "--out", str(tmp_path / "o"), "--video-fps", "1e6"], capsys)
+    assert "--video-fps 1e+06 and --video-speed 1 make" in err and "60 s run" in err, err
+    assert not (tmp_path / "o").exists()
