@@ -10,7 +10,8 @@ connected to the controller too) its own counters.
 
 View fields (SI units; JSON keys in brackets): mode [mode], breaking finger [breaking],
 Q [Q], Q̇* [qdot_rate, 1/s], pose error [pos_err_m, ori_err_rad], contact normal forces
-per finger [forces_n, N], controller compute time [compute_us], round trip [rtt_us],
+per finger [forces_n, N], contact flags per finger [in_contact; null (None) when the
+diagnostics carry NaN: unknown], controller compute time [compute_us], round trip [rtt_us],
 late / held / safe-hold ticks, rejected and stale messages.
 
 ``--record FILE.mcap`` subscribes to everything of the rig (``fingergait/<rig>/**``:
@@ -73,6 +74,12 @@ def _int(x: float):
     return int(x) if math.isfinite(x) else None
 
 
+def _flag(x: float):
+    """A contact flag (0.0 / 1.0) as a bool, ``None`` (unknown) if it is not finite."""
+    x = float(x)
+    return bool(x) if math.isfinite(x) else None
+
+
 def view(msg: codec.TelemetryMessage, source: str) -> dict:
     """One telemetry message from ``source`` (plant / controller) as a flat dict
     (JSON-safe: NaN → None)."""
@@ -94,7 +101,7 @@ def view(msg: codec.TelemetryMessage, source: str) -> dict:
         "breaking": _int(d[_S["breaking"]][0]), "Q": _num(d[_S["Q"]][0]), "qdot_rate": _num(d[_S["qdot_rate"]][0]),
         "pos_err_m": _num(pos), "ori_err_rad": _num(ori),
         "forces_n": [_num(x) for x in f_norm],
-        "in_contact": [bool(x) for x in d[_S["in_contact"]]],
+        "in_contact": [_flag(x) for x in d[_S["in_contact"]]],
         "compute_us": _num(d[_S["tick_s"]][0] * 1e6), "rtt_us": _num(t["rtt_s"] * 1e6),
         "late_ticks": _int(t["late_ticks"]), "held_ticks": _int(t["held_ticks"]),
         "safe_hold_ticks": _int(t["safe_hold_ticks"]), "rejected": _int(t["rejected"]), "stale": _int(t["stale"]),

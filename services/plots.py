@@ -68,12 +68,21 @@ def load_run(run_dir: Path) -> tuple[dict, dict]:
 
 
 def load_spec(run_dir: Path) -> dict:
-    """``spec.json`` of the folder (written by ``fingergait run``/``demo``), or ``{}``."""
+    """``spec.json`` of the folder (written by ``fingergait run``/``demo``), or ``{}`` when
+    there is none (a plant's folder); a spec.json that is not a JSON object is a
+    ValueError naming the file."""
     p = Path(run_dir) / "spec.json"
     try:
-        return json.loads(p.read_text())
-    except (FileNotFoundError, json.JSONDecodeError):
+        text = p.read_text()
+    except FileNotFoundError:
         return {}
+    try:
+        spec = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{p}: not valid JSON ({exc}); rewrite it (fingergait run / demo) or remove it") from None
+    if not isinstance(spec, dict):
+        raise ValueError(f"{p}: expected a JSON object, got {type(spec).__name__}; rewrite it or remove it")
+    return spec
 
 
 def gaits(s: dict) -> list[Gait]:

@@ -17,6 +17,10 @@ recorded (log time):
   ``wall_time`` to the replay's send time (the monitor's ``latency_ms`` then means
   something; without it, latencies show the age of the recording).
 
+Only keys of the recorded rig (``fingergait/<recorded rig>/...``) are published, with or
+without ``--rig``: a recording holding keys of other rigs (or foreign keys) is refused
+before anything is published, so that a replay never feeds a rig it was not asked for.
+
 Replaying onto a rig name that a live plant or controller uses feeds them recorded
 observations / commands: use another rig name (``--rig replay0``) next to a live rig.
 
@@ -137,11 +141,13 @@ class Replay:
         node.announce()
 
     def _target(self, topic: str) -> str:
+        """The key ``topic`` is published on; a ValueError for a topic outside the recorded
+        rig (with or without ``--rig``: see the module docstring)."""
+        if rig_of_topic(topic) != self.source_rig:
+            raise ValueError(f"{self.path}: topic {topic!r} is not under fingergait/{self.source_rig}/ (the recorded "
+                             "rig): refusing to replay it (a replay publishes the keys of one rig only)")
         if not self.remap:
             return topic
-        if rig_of_topic(topic) != self.source_rig:
-            raise ValueError(f"{self.path}: topic {topic!r} is not under fingergait/{self.source_rig}/: "
-                             "cannot re-map it")
         return f"fingergait/{self.rig}/" + topic.split("/", 2)[2]
 
     def wait_for_subscriber(self, timeout: float) -> None:

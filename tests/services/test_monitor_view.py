@@ -60,3 +60,17 @@ def test_the_live_line_is_plain_lines_into_a_pipe_and_one_refreshed_line_on_a_te
         m._tty = bool(out.isatty())
         m._show(v)
         assert out.getvalue() == want
+
+
+def test_contact_flags_that_are_nan_are_unknown_not_true():
+    from stack.controller import DIAG_FIELDS
+
+    d = Diagnostics().to_vector()
+    start = 0
+    for name, n in DIAG_FIELDS:
+        if name == "in_contact":
+            d[start:start + n] = [1.0, 0.0, np.nan, 1.0]
+        start += n
+    v = view(codec.decode(codec.encode_telemetry(d, {}, "r", 5, 0.01), "r"), "controller")
+    json.dumps(v, allow_nan=False)
+    assert v["in_contact"] == [True, False, None, True]

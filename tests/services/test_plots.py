@@ -86,3 +86,13 @@ def test_a_run_with_gaits_zooms_on_one(tmp_path):
     s.update(Q=np.linspace(3e-3, 4e-3, n), qdot_rate=np.where(s["mode"] == 2, 1e-3, np.nan))
     path = plots.plot_quality({"object": "cylinder", "solver": "exact", "gaits": True}, s, tmp_path / "q.png")
     assert png_size(path)[0] >= 600
+
+
+def test_load_spec_is_empty_without_a_spec_and_refuses_a_corrupt_one(tmp_path):
+    assert plots.load_spec(tmp_path) == {}  # a plant's folder: no spec.json
+    (tmp_path / "spec.json").write_text('{"disturbance_at": 1.0,')
+    with pytest.raises(ValueError, match=r"spec.json: not valid JSON"):
+        plots.load_spec(tmp_path)
+    (tmp_path / "spec.json").write_text("[1, 2]")
+    with pytest.raises(ValueError, match=r"spec.json: expected a JSON object, got list"):
+        plots.load_spec(tmp_path)

@@ -262,3 +262,24 @@ def test_replay_remapped_to_another_rig_feeds_a_monitor(live):
         for a, b in zip(datas, again):
             assert codec.decode_header(b, "rec-other")[0].tick == codec.decode_header(a)[0].tick
             assert b[:8] == a[:8] and b[24:44] == a[24:44] and b[52:] == a[52:]  # only rig and wall time differ
+
+
+@pytest.mark.parametrize("remap", [[], ["--rig", "rec-c"]])
+def test_replay_refuses_keys_of_other_rigs_with_or_without_rig(tmp_path, remap):
+    """A recording that holds keys outside its rig is refused before anything is
+    published, whether the replay re-maps the rig or not."""
+    import time
+
+    path = tmp_path / "mixed.mcap"
+    rec = Recording(path, "rec-a")
+    rec.write("fingergait/rec-a/plant/telemetry", _telemetry(1, rig="rec-a"), time.monotonic())
+    rec.write("fingergait/rec-b/controller/command", _telemetry(2, rig="rec-b"), time.monotonic())
+    rec.close()
+    replay = Child("replay", ["replay", str(path), "--listen", endpoint(free_port()), "--wait", "0", *remap])
+    try:
+        assert replay.wait(TIMEOUT) == 2, replay.stderr
+    finally:
+        replay.kill()
+    assert ("topic 'fingergait/rec-b/controller/command' is not under fingergait/rec-a/ (the recorded rig): "
+            "refusing to replay it") in replay.stderr, replay.stderr
+    assert "replayed" not in replay.stderr and "Traceback" not in replay.stderr
