@@ -203,7 +203,8 @@ class GaitConfig:
         kf: Force gain K_f of eq. 9 (diagonal) [1].
         f_des: Desired normal force of the sliding finger in eq. 9 [N].
         min_duration: Q̇ < δ ends a gait only after this long (the σ ramp starts from
-            rest, so Q̇ is below δ on the first ticks by construction) [s].
+            rest, so Q̇ is below δ on the first ticks by construction; > 0, so a gait never
+            ends on the tick it starts) [s].
         max_duration: A gait is ended after this long in any case, at the first tick the
             breaking finger touches the surface [s].
         reacquire_after: Ours, not in the paper: a finger off the surface this long [s]
@@ -318,7 +319,7 @@ class GaitConfig:
     kv: tuple[float, float, float] = spec_field((0.1, 0.1, 0.1), POSITIVE)
     kf: tuple[float, float, float] = spec_field((1.0, 1.0, 1.0), POSITIVE)
     f_des: float = spec_field(0.3, POSITIVE)
-    min_duration: float = spec_field(0.2, NON_NEGATIVE)
+    min_duration: float = spec_field(0.2, POSITIVE)
     max_duration: float = spec_field(3.0, POSITIVE)
     reacquire_after: float = spec_field(0.1, POSITIVE)
     reacquire_speed: float = spec_field(0.02, POSITIVE)
@@ -357,22 +358,30 @@ class ForceConfig:
         f_min: Minimum normal force of every holding contact [N] (ours; 0 = paper).
         contact_threshold: Tactile normal force above which a finger counts as in
             contact [N].
-        sliding_feedforward: Ours, not in the paper, off by default: during a gait the
-            holders' force target is W_des minus the sliding finger's measured normal
-            push −f_n n_b (1-D tactile reading along its normal), low-pass filtered
-            with time constant ``sliding_feedforward_time`` [s] and reset at the gait's
-            start. The paper zeroes that finger's grasp-map columns (eq. 12) and leaves
-            its push to the impedance error. Measured (2026-12-18, piqp, 40 s;
-            ``bench/results/reproduction_feedforward.md``): the cylinder 2.9 mm (off:
-            3.7), the ellipsoid 3.4 mm (4.0), the 0.7 kg ellipsoid 3.4 mm / 5.9 mrad (4.3 /
-            7.9); but the 20 % larger ellipsoid's 90 s run waits wound up for 9.5 s and
-            turns 15.71 rad (off: 16.38), the push row 6.56 rad (6.94). In the corners
-            (``bench/results/corners_feedforward.md``) every held cell is within 5 mm (the
-            large ellipsoid at friction 1.2: 4.8 mm, off: 5.3), but the 0.7 kg ellipsoid
-            20 % smaller at friction 0.7 drops at 22.8 s (off: held). The push map holds
-            18 of 18 (``disturbance_feedforward.md``). Unfiltered (or with its moment
-            too) it follows every hop of the sliding finger (tactile p50 0.1, p99 0.8 N):
-            the 0.7 kg ellipsoid then reaches 28 mrad.
+        sliding_feedforward: Ours, not in the paper, on by default: during a gait the
+            holders' force target is W_des minus the sliding finger's estimated wrench on
+            the object. The paper zeroes that finger's grasp-map columns (eq. 12) and
+            leaves its push to the impedance error: with the paper's K = 50 N/m a sliding
+            push of 0.15 N and its friction drag (μ f_n ≈ 0.1-0.2 N) keep the object
+            2-4 mm off during every gait. Its force is the measured normal push −f_n n_b
+            (1-D tactile reading along its measured normal) and, with
+            ``sliding_feedforward_model = "full"``, the friction it drags the object with,
+            ``mu`` f_n along the contact's velocity relative to the object (joint sensors
+            and vision), and the moment of both about the object's position; each low-pass
+            filtered with time constant ``sliding_feedforward_time`` [s] and reset at the
+            gait's start (the finger hops: tactile p50 0.1, p99 0.8 N). Measured
+            (2026-12-18, 40 s, 2 runs in parallel): the reproduction 63 of 63 held, the
+            cylinder 1.7 mm / 3.7 mrad and the ellipsoid 1.9 mm / 5.3 mrad with every
+            solver (without: 3.7 / 4.8 and 4.0 / 5.3), every 40 s row 1.6-3.9 mm; the
+            corners (``bench/results/corners.md``) 48 of 48 within 5 mm and 0.02 rad,
+            1.6-3.7 mm (without: 42 of 48, 2.3-5.5 mm). The large ellipsoid's 90 s run
+            peaks at 5.1 mm (piqp, exact; proxsuite 3.7) in a gait whose finger left the
+            surface (without: 4.6-4.9 mm). ``"push"``, the normal push only, with
+            neither drag nor moment (the option before 2026-12-18), dropped the 0.7 kg
+            ellipsoid 20 % smaller at friction 0.7 in the corners. Off:
+            ``bench/configs/no_feedforward.toml``.
+        sliding_feedforward_model: ``"full"`` (push, drag and their moment) or
+            ``"push"`` (the normal push only).
         sliding_feedforward_time: Time constant of that filter [s].
     """
 
@@ -382,7 +391,8 @@ class ForceConfig:
     mu: float = spec_field(0.7, POSITIVE)
     f_min: float = spec_field(1.0, NON_NEGATIVE)
     contact_threshold: float = spec_field(0.05, POSITIVE)
-    sliding_feedforward: bool = spec_field(False)
+    sliding_feedforward: bool = spec_field(True)
+    sliding_feedforward_model: str = spec_field("full", ("push", "full"))
     sliding_feedforward_time: float = spec_field(0.05, POSITIVE)
 
     def __post_init__(self) -> None:
@@ -511,10 +521,12 @@ class FaultConfig:
 
     Attributes:
         lp_fail_abort_ticks: After this many consecutive ticks without a solved gait LP
-            (eq. 8) the gait is aborted and the breaking finger presses back [ticks].
+            (eq. 8) the gait is aborted and the breaking finger presses back [ticks] (not on
+            the gait's first tick: at the earliest on the next).
         qp_fail_hold_ticks: After this many consecutive ticks without a solved force QP
-            (eq. 12) the controller enters FALLBACK HOLD (gait aborted, last solved forces
-            held) until a QP is solved again [ticks].
+            (eq. 12) the controller enters FALLBACK HOLD (gait aborted; the forces of eq. 12
+            without its friction pyramids, in closed form, see :mod:`stack.controller`)
+            until a QP is solved again [ticks].
     """
 
     lp_fail_abort_ticks: int = spec_field(10, COUNT)

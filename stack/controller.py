@@ -9,9 +9,10 @@ known fingertip sphere, the object's pose and twist from "vision".
 Gait state machine (explicit, see :class:`Mode`)::
 
     APPROACH --all 4 fingers press for settle_time--> HOLD
-    APPROACH --joining a running task (join()), >= 3 fingers in contact--> HOLD (resumed)
+    APPROACH --joining a running task (join()), >= 3 fingers in contact on its first tick--> HOLD
+        (resumed; fewer: the normal approach)
     HOLD --Q < δ_Q (or the hand wound up: Q_h below TaskConfig.pause_wound, ours; the
-        desired motion then waits for the gaits), all 4 in contact, gaits on, held ≥
+        desired motion then waits for the gaits), gaits on, all 4 in contact for ≥
         min_hold_time--> GAIT(k)                                                  [wound_s]
     GAIT(k), its first tick --the holders' force QP needs a joint torque > start_torque_fraction
         of its effort limit--> HOLD (not started, k may not start one for start_retry_after;
@@ -23,6 +24,11 @@ Gait state machine (explicit, see :class:`Mode`)::
         motion pauses while it is off: TaskConfig.pause_off_track)        [off_track_aborts]
     HOLD/GAIT --fewer than 3 fingers in contact--> LOST (all fingers press back)   [lost_episodes]
     LOST --≥ 3 in contact--> HOLD (re-grasped)                                      [regrasps]
+
+Force stage (Sec. 5): the holders' contact forces f* (eq. 12) produce the impedance
+wrench W_des of eq. (11); during a gait, minus the sliding finger's estimated wrench on
+the object (its measured push, its friction drag and their moment, low-pass filtered;
+``ForceConfig.sliding_feedforward``, ours: the paper zeroes that finger in eq. 12).
 
 A finger out of contact while not gaiting is driven back onto the surface along its
 last sensed normal by the force part of eq. (9) (with q̇_des = 0); off the surface for
@@ -70,8 +76,8 @@ non-finite torque.
   above; eq. 9 for that finger: NaN torque) or a non-finite computed torque (e.g.
   τ = Jᵀf with a NaN Jacobian): each finger with a non-finite torque keeps its previous
   finite torque [nonfinite_guards].
-- Invalid data elsewhere in the math (a ``ValueError`` of the eq. 11/12 helpers, a zero
-  quaternion): the tick is answered with the last finite command, like a non-finite
+- Invalid data elsewhere in the math (a zero quaternion; holder contacts on one line,
+  for which eq. 2 has no area): the tick is answered with the last finite command, like a non-finite
   observation, but the state the tick had already updated before the fault (the
   trajectory clock, the contact anchors and last normals, mode changes, counters) stays
   updated [math_faults].
@@ -331,6 +337,10 @@ def _observation_vector(obs: Observation) -> np.ndarray | None:
     return v if math.isfinite(obs.t) and np.isfinite(v).all() else None
 
 
+#: Tick-grid slack of the timers [s]: the plant's clock adds its step in floating point, so
+#: a duration of n ticks may measure a few ulps short of n·dt
+_SLACK = 1e-9
+
 #: Offsets of :func:`_observation_vector`'s fields (the kernels read them as constants).
 _OBS_FORCE, _OBS_LOCATION, _OBS_POS, _OBS_QUAT, _OBS_LINVEL, _OBS_ANGVEL = 24, 28, 40, 43, 47, 50
 #: Slices of :func:`_observation_vector`'s fields.
@@ -483,6 +493,7 @@ class DualStageController:
         self.qdot_des_prev = np.zeros(3)
         self.f_prev = np.zeros(12)
         self._push_b = 0.0  # ForceConfig.sliding_feedforward: the sliding finger's filtered push [N]
+        self._drag_b = np.zeros(3)  # ForceConfig.sliding_feedforward_model 'full': its filtered drag [N]
         self._obs_v: np.ndarray | None = None  # this tick's _observation_vector
         self.last_normals = np.full((4, 3), np.nan)
         self.impedance.reset()
@@ -538,19 +549,19 @@ class DualStageController:
         self._gait_q_start = float("nan")
         self.joining = False
         self.resumed = False
-        #: This tick's math validates its arguments (see _step); True outside ticks.
+        #: This tick's math validates its arguments (set by each tick, see _step).
         self._check = True
 
     def join(self) -> None:
         """Resume a task that is already running instead of starting one (a restarted
         controller, or one that lost track of the plant for a while).
 
-        The next :meth:`step` that sees ≥ 3 fingers in contact skips the approach and the
-        lift: it takes the object's *current* pose as the reference, holds it there for
+        Decided on the next :meth:`step`: if it sees ≥ 3 fingers in contact, it skips the
+        approach and the lift: it takes the object's *current* pose as the reference, holds it there for
         ``task.resume_delay`` and then rotates about z at ``task.omega`` from the current
         yaw on (the original reference is not known to a fresh controller). With fewer
-        than 3 contacts it runs the normal approach (re-grasp and lift from where the
-        object is).
+        than 3 contacts on that tick it runs the normal approach (re-grasp, settle and
+        lift from where the object is), whatever the later ticks see.
         """
         self.reset()
         self.joining = True
@@ -619,7 +630,7 @@ class DualStageController:
         if dist > 1e-9 and (tip - self._reacq_from[b]).dot(e) >= g.reacquire_progress * dist:
             self._reacq_from[b] = tip
             self._reacq_t[b] = t
-        elif t - self._reacq_t[b] >= g.reacquire_stall - 1e-9 and not math.isnan(self._touch_q[b, 0]):
+        elif t - self._reacq_t[b] >= g.reacquire_stall - _SLACK and not math.isnan(self._touch_q[b, 0]):
             self._return_since[b] = t  # stuck: the joint-space return, from this tick on
             qdot_des = self._return(obs, kin, c, b, qdot_b, tau, diag)
             if qdot_des is not None:
@@ -653,7 +664,7 @@ class DualStageController:
         # the posture of the last touch, reacquire_depth further in along the contact's
         # normal (first order, with the present Jacobian: the tip pressed onto the surface)
         dq = self._touch_q[b] + _dls(kin.tip_jacobians[b], -g.reacquire_depth * c.normals[b]) - obs.q[sl]
-        if (t - self._return_since[b] < g.reacquire_return_time - 1e-9
+        if (t - self._return_since[b] < g.reacquire_return_time - _SLACK
                 and np.abs(dq).max() > RETURN_TOLERANCE):
             qdot_des = np.clip(g.reacquire_return_gain * dq, g.qdot_min, g.qdot_max)
             diag.faults |= FAULT_BITS["reacquire_return"]
@@ -680,6 +691,28 @@ class DualStageController:
             self.last_fault = f"eq. 9, finger {k}: {exc}"
             return np.full(3, np.nan)
 
+    def _sliding_drag(self, c: _Contacts, b: int, qdot_b: np.ndarray, f_n: float) -> tuple[float, float, float]:
+        """The friction force [N] the sliding finger ``b`` pressing with ``f_n`` [N] drags the
+        object with (ForceConfig.sliding_feedforward_model ``"full"``): ``μ f_n v_t/‖v_t‖``, ``v_t`` the
+        tangential part of the contact point's velocity relative to the object's surface
+        point under it, ``J_b q̇_b − (v_o + ω_o × (p_b − x_o))`` [m/s] (joint sensors,
+        vision), ``μ`` the controller's ``force.mu``; zero below 0.1 mm/s (no direction)."""
+        v = self._obs_v
+        p, n = c.points[b], c.normals[b]
+        u = c.jacobians[b] @ qdot_b  # the finger's point
+        rx, ry, rz = p[0] - v[_OBS_POS], p[1] - v[_OBS_POS + 1], p[2] - v[_OBS_POS + 2]
+        wx, wy, wz = v[_OBS_ANGVEL], v[_OBS_ANGVEL + 1], v[_OBS_ANGVEL + 2]
+        vx = u[0] - (v[_OBS_LINVEL] + wy * rz - wz * ry)
+        vy = u[1] - (v[_OBS_LINVEL + 1] + wz * rx - wx * rz)
+        vz = u[2] - (v[_OBS_LINVEL + 2] + wx * ry - wy * rx)
+        vn = vx * n[0] + vy * n[1] + vz * n[2]
+        tx, ty, tz = vx - vn * n[0], vy - vn * n[1], vz - vn * n[2]
+        speed = math.sqrt(tx * tx + ty * ty + tz * tz)
+        if not speed > 1e-4:
+            return (0.0, 0.0, 0.0)
+        s = self.config.force.mu * f_n / speed
+        return (s * tx, s * ty, s * tz)
+
     def _quality(self, q: np.ndarray, c: _Contacts, free: int) -> quality.GraspQuality:
         w = self.config.quality
         return quality.grasp_quality(q, self.q_min, self.q_max, c.points, free, w1=w.w1, w2=w.w2,
@@ -700,7 +733,7 @@ class DualStageController:
         diag = Diagnostics()
         try:
             tau = self._step(obs, diag, t_start)
-        except ValueError as exc:  # validation of the eq. 8/9/11/12 helpers, zero quaternion
+        except ValueError as exc:  # a zero quaternion, collinear contacts (eq. 2)
             self.counters["math_faults"] += 1
             self.last_fault = f"{type(exc).__name__}: {exc}"
             if self.counters["math_faults"] in (1, 10, 100) or self.counters["math_faults"] % 1000 == 0:
@@ -772,13 +805,17 @@ class DualStageController:
         times = {"kinematics": t_kin - t_start, "quality": 0.0, "lp": 0.0, "qp": 0.0}
         diag.times = times
 
-        if self.mode == Mode.APPROACH and self.joining and n_contact >= 3:
-            self._resume(obs, c)
+        if self.mode == Mode.APPROACH and self.joining:  # join(): decided on its first tick
+            if n_contact >= 3:
+                self._resume(obs, c)
+            else:
+                self.joining = False  # the normal approach and lift from where the object is
         if self.mode == Mode.APPROACH:
             self._approach(obs, kin, c, tau)
             if self.mode == Mode.APPROACH:
                 diag.mode = self.mode
                 return tau
+            tau[:] = kin.gravity  # it holds from this tick on: no approach spring on top of J_hᵀ f*
 
         # ---- the desired object motion (off track, GaitConfig.track_*, it pauses:
         # TaskConfig.pause_off_track); where each finger touches the object, in the object's
@@ -811,7 +848,7 @@ class DualStageController:
         if self._wound:  # set from the last tick's Q_h (below)
             diag.faults |= FAULT_BITS["wound"]
         self._paused = (cfg.task.pause_off_track and not on_track) or self._wound
-        settled_on_track = obs.t - self._on_track_since >= g.track_dwell
+        settled_on_track = obs.t - self._on_track_since >= g.track_dwell - _SLACK
 
         # ---- mode transitions on contact loss, a persistent QP failure, or off track
         if self.mode == Mode.GAIT:
@@ -833,6 +870,11 @@ class DualStageController:
             self.hold_since = obs.t
             self.counters["regrasps"] += 1
             self.counters["last_lost_s"] = obs.t - self.lost_since
+        if self.mode == Mode.HOLD:  # QualityConfig.min_hold_time counts from all four holding
+            if n_contact < 4:
+                self.hold_since = math.inf
+            elif self.hold_since == math.inf:
+                self.hold_since = obs.t
 
         # ---- grasp quality (Sec. 3) and gait trigger
         t_q0 = time.perf_counter()
@@ -847,20 +889,23 @@ class DualStageController:
                        else (self.q_ref if self.q_ref is not None else -np.inf) - cfg.quality.delta_q_drop)
             # a wound hand (TaskConfig.pause_wound) gaits whatever Q: its motion waits for them
             if (cfg.task.gaits and n_contact == 4 and (gq.Q < delta_q or self._wound)
-                    and obs.t - self.hold_since >= cfg.quality.min_hold_time and not self.fallback_hold
+                    and obs.t - self.hold_since >= cfg.quality.min_hold_time - _SLACK and not self.fallback_hold
                     and settled_on_track):
                 start, q_start = cand, gq.Q
                 if obs.t < self._no_start_until[cand]:  # its last gait was deferred: another finger
                     blocked = [k for k in range(4) if obs.t < self._no_start_until[k]]
                     start = quality.select_breaking_finger(q, self.q_min, self.q_max, c.points, cfg.quality.w1,
                                                            cfg.quality.w2, exclude=blocked, check=self._check)
-                    q_start = self._quality(q, c, start).Q if start >= 0 else q_start
+                    if start >= 0:  # the diagnostics report the finger that starts
+                        gq = self._quality(q, c, start)
+                        q_start = gq.Q
                 if start >= 0:
                     self.mode = Mode.GAIT
                     self.breaking = start
                     self.gait_since = obs.t
                     self.qdot_des_prev = np.zeros(3)
                     self._push_b = 0.0
+                    self._drag_b[:] = 0.0
                     self._gait_q_start = q_start
                     self._lp_fail_run = 0
                     self.counters["gaits"] += 1
@@ -931,8 +976,9 @@ class DualStageController:
             self.qdot_des_prev = qdot_des
             diag.qdot_des = qdot_des
             diag.qdot_rate = float(coef @ qdot_des)
-            if self._lp_fail_run >= cfg.fault.lp_fail_abort_ticks:
-                # persistent LP failure: abort; the finger presses back in the force stage
+            if self._lp_fail_run >= cfg.fault.lp_fail_abort_ticks and diag.gait_event != "start":
+                # persistent LP failure: abort (not on the gait's first tick: its start is
+                # reported); the finger presses back in the force stage
                 self.counters["lp_fail_aborts"] += 1
                 self._end_gait(obs.t, "abort", diag, q, c)
             else:
@@ -945,7 +991,7 @@ class DualStageController:
                     diag.qdot_achievable = rate
                 else:
                     rate = diag.qdot_rate
-                done = (elapsed >= g.min_duration and rate < g.delta) or elapsed >= g.max_duration
+                done = (elapsed >= g.min_duration - _SLACK and rate < g.delta) or elapsed >= g.max_duration - _SLACK
                 if done and c.in_contact[b]:
                     self._end_gait(obs.t, "end", diag, q, c)
                     # it holds from this tick on: J_bᵀ f*_b below instead of this eq. (9) torque
@@ -969,9 +1015,26 @@ class DualStageController:
                 # the sliding finger's measured normal push, low-pass filtered (it hops)
                 b = self.breaking
                 f_n = float(c.force[b]) if c.in_contact[b] else 0.0
-                self._push_b += min(1.0, cfg.control_dt / cfg.force.sliding_feedforward_time) * (f_n - self._push_b)
+                alpha = min(1.0, cfg.control_dt / cfg.force.sliding_feedforward_time)
+                self._push_b += alpha * (f_n - self._push_b)
                 W_hold = W_des.copy()
                 W_hold[:3] += self._push_b * c.normals[b]  # minus its force −f n_b on the object
+                if cfg.force.sliding_feedforward_model == "full":
+                    # and the friction its sliding drags the object with, μ f_n along the
+                    # contact's velocity relative to the object (joints, vision), low-pass
+                    # filtered the same way, and the moment of its whole force F about the
+                    # object's position: the holders carry W_des − (F, r × F)
+                    target = self._sliding_drag(c, b, qdot[b], f_n) if f_n > 0.0 else (0.0, 0.0, 0.0)
+                    d, n, p, x = self._drag_b, c.normals[b], c.points[b], self._obs_v[_OBS_POS:_OBS_QUAT]
+                    for i in range(3):
+                        d[i] += alpha * (target[i] - d[i])
+                    Fx, Fy, Fz = (d[0] - self._push_b * n[0], d[1] - self._push_b * n[1],
+                                  d[2] - self._push_b * n[2])  # its force on the object [N]
+                    rx, ry, rz = p[0] - x[0], p[1] - x[1], p[2] - x[2]
+                    W_hold[:3] -= d
+                    W_hold[3] -= ry * Fz - rz * Fy
+                    W_hold[4] -= rz * Fx - rx * Fz
+                    W_hold[5] -= rx * Fy - ry * Fx
         fqp, sol = self._solve_forces(c, active, W_hold, diag)
         if diag.gait_event == "start" and (sol is None or not sol.success
                                            or self._holders_overloaded(kin, c, fqp.forces(sol.x))):
@@ -1119,7 +1182,7 @@ class DualStageController:
             return
         if self.grasp_since is None:
             self.grasp_since = obs.t
-        if obs.t - self.grasp_since >= a.settle_time:
+        if obs.t - self.grasp_since >= a.settle_time - _SLACK:
             tk = self.config.task
             R0 = quat_to_matrix(*obs.object_quat)
             self.trajectory = Trajectory(obs.object_pos, R0, tk.lift, tk.lift_time, tk.omega,
@@ -1143,8 +1206,12 @@ class DualStageController:
 
     def _end_gait(self, t: float, kind: str, diag: Diagnostics, q: np.ndarray, c: _Contacts) -> None:
         b = self.breaking
-        q_end = (self._quality(q, c, b).Q if c.in_contact[quality.OTHER_FINGERS[b]].all()  # a real triangle
-                 else float("nan"))
+        q_end = float("nan")
+        if c.in_contact[quality.OTHER_FINGERS[b]].all():  # a real triangle
+            try:
+                q_end = self._quality(q, c, b).Q
+            except ValueError:  # collinear holders (eq. 2): the gait ends all the same
+                pass
         self.gait_log.append({"finger": b, "start": self.gait_since, "end": t, "kind": kind,
                               "Q_start": self._gait_q_start, "Q_end": q_end})
         if kind == "abort":

@@ -66,3 +66,12 @@ def test_join_with_fewer_than_three_contacts_runs_the_approach():
     ctrl.join()
     cmd, diag = ctrl.step(obs)
     assert diag.mode == Mode.APPROACH and not ctrl.resumed
+    # decided on that first tick: the fingers' first touch (an impact of several N) does
+    # not resume the task; the normal approach grasps, settles and lifts 11 mm
+    z0 = float(obs.object_pos[2])
+    while obs.t < 2.5:
+        obs = plant.step(cmd)
+        cmd, diag = ctrl.step(obs)
+    assert not ctrl.resumed and diag.mode != Mode.APPROACH
+    assert ctrl.trajectory.lift == spec.controller.task.lift
+    assert float(obs.object_pos[2]) - z0 > 0.8 * spec.controller.task.lift

@@ -188,9 +188,13 @@ def test_infeasible_lp_aborts_the_gait_and_contradictory_qp_holds():
     loop.run(t1 + 0.6, hook)
     assert ("", "infeasible") in loop.statuses
     n = 50  # ticks of the window
-    assert _delta(qp_state) == {"qp_fail": n, "fallback_holds": 1,
-                                "fallback_hold_ticks": n - cfg.qp_fail_hold_ticks + 1}
     w = loop.window(t1, t1 + 0.1)
+    d = _delta(qp_state)
+    # a gait due in the window before FALLBACK HOLD is taken back (its QP is not solved)
+    # on the tick it would start; a QP failure counts once on such a tick too
+    deferred = d.pop("gait_deferrals", 0)
+    assert deferred == ((w["faults"] & FAULT_BITS["gait_deferred"]) != 0).sum()
+    assert d == {"qp_fail": n, "fallback_holds": 1, "fallback_hold_ticks": n - cfg.qp_fail_hold_ticks + 1}
     assert (w["faults"] & FAULT_BITS["qp_fail"]).all()
     assert ((w["faults"] & FAULT_BITS["fallback_hold"]) != 0).sum() == n - cfg.qp_fail_hold_ticks + 1
     assert not loop.ctrl.fallback_hold  # ended by the first solved QP
@@ -284,12 +288,15 @@ def test_nan_problem_data_is_refused_by_the_backends():
 # ----------------------------------------------------------------- numeric faults
 def _nan_jacobian(loop: Loop, finger: int, t0: float, t1: float, what: str = "jacobian"):
     """A model fault: finger's tip Jacobian (``what="jacobian"``) or its tip placement
-    (``"placement"``: position and rotation) NaN for t0 ≤ t < t1."""
+    (``"placement"``: position and rotation) NaN for t0 ≤ t < t1; the gravity torque N(q)
+    of every faulty call is kept in ``loop.gravity_seen``."""
     model = loop.ctrl.model
     kin = model.kinematics
+    loop.gravity_seen = []
 
     def broken(q, **kw):
         k = kin(q, **kw)
+        loop.gravity_seen.append(k.gravity.copy())
         if what == "jacobian":
             J = k.tip_jacobians.copy()
             J[finger] = np.nan
@@ -326,10 +333,12 @@ def test_nan_jacobian_finger_goes_limp(which, what):
     assert (w["faults"] & FAULT_BITS["kinematics_fault"]).all()
     assert (w["n_contact"] <= 3).all()  # the limp finger is not used
     sl = slice(3 * finger, 3 * finger + 3)
-    gravity_only = loop.ctrl.model.kinematics(loop.obs.q).gravity  # check one tick after it
-    assert np.isfinite(gravity_only).all()
     loop.assert_output_safe()
-    assert np.abs(w["tau"][:, sl]).max() < 0.1  # gravity torque only [N·m] (pressing: ~0.3)
+    # the limp finger gets its gravity torque N(q) only, on every faulty tick (one
+    # kinematics call per tick)
+    gravity = np.array(loop.gravity_seen)
+    assert gravity.shape == (len(w["tau"]), 12)
+    np.testing.assert_allclose(w["tau"][:, sl], gravity[:, sl], rtol=0, atol=1e-12)
     _held(loop, t_gait, z0)  # measured (0.1 s and 1 s): ≤ 2.3 mm, ≤ 5.5 mrad
     # a limp holder during the aborted gait can leave 2 contacts for a moment (measured
     # with armature 5e-4: one LOST episode, re-grasped); every LOST episode must end in a re-grasp
@@ -699,10 +708,11 @@ def test_reacquire_comes_back_along_the_contact_normal(side_mm, along):
         assert v @ t < 0 and abs(v @ n) < abs(v @ t)
 
 
-def _stuck_finger(gait: dict | None = None):
+def _stuck_finger(gait: dict | None = None, offset: float = 0.2):
     """A controller whose finger 0 left the surface at t = 0 with its last contact 20 mm
-    in front of the tip (along n = +x), last touched in a posture 0.2 rad away from the
-    present one (every joint); the tip does not move (static kinematics)."""
+    in front of the tip (along n = +x), last touched in a posture ``offset`` [rad] away
+    from the present one (every joint, alternating sign); the tip does not move (static
+    kinematics)."""
     from stack.config import config_from_dict
     from stack.controller import _Contacts
 
@@ -710,7 +720,7 @@ def _stuck_finger(gait: dict | None = None):
     kin = ctrl.model.kinematics(start_configuration(ExperimentSpec(), ctrl.model))
     n = np.array([1.0, 0.0, 0.0])
     ctrl._anchor[0], ctrl._anchor_n[0] = kin.tip_positions[0] - 0.02 * n, n
-    q_touch = kin.q[:3] + np.array([0.2, -0.2, 0.2])
+    q_touch = kin.q[:3] + offset * np.array([1.0, -1.0, 1.0])
     ctrl._touch_q[0] = q_touch
     ctrl._off_since[0] = 0.0
     c = _Contacts(points=kin.tip_positions.copy(), normals=np.tile(n, (4, 1)),
@@ -745,7 +755,11 @@ def test_stuck_reacquire_returns_to_the_posture_of_the_last_touch():
     into (8b), eq. (9)'s velocity term only (no press along the old normal); after
     reacquire_return_time without reaching it, the Cartesian re-acquire again, and the
     next return only after another stall."""
-    ctrl, kin, c, q_touch = _stuck_finger()
+    from stack.controller import _dls
+
+    # 0.02 rad: the return's velocity gain·Δq stays inside (8b), so the law is checked,
+    # not only its clipping
+    ctrl, kin, c, q_touch = _stuck_finger(offset=0.02)
     g = ctrl.config.gait
     dt = ctrl.config.control_dt
     t0 = g.reacquire_after
@@ -763,16 +777,14 @@ def test_stuck_reacquire_returns_to_the_posture_of_the_last_touch():
     assert ret[ret.argmax():ret.argmax() + ret.sum()].all()  # one stretch
     assert ctrl.counters["reacquire_returns"] == 1
     assert ctrl.counters["reacquire_ticks"] == len(log)
-    J = kin.tip_jacobians[0]
-    inward = np.linalg.solve(J, -g.reacquire_depth * c.normals[0])
-    np.testing.assert_allclose(J @ inward, -g.reacquire_depth * c.normals[0], atol=1e-9)
+    inward = _dls(kin.tip_jacobians[0], -g.reacquire_depth * c.normals[0])  # J⁺(−depth·n), damped
     dq = q_touch + inward - kin.q[:3]
+    want = g.reacquire_return_gain * dq
+    assert np.abs(want).max() < g.qdot_max - 0.1 and np.abs(want).min() > 0.01  # unclipped, not ~0
     kv = np.array(g.kv)
     for ti, qd, tau, d in log:
         if d.faults & FAULT_BITS["reacquire_return"]:
-            # (the damping 1e-6 of J⁺ shifts Δq_in by ~1e-6 relative: far inside atol)
-            np.testing.assert_allclose(qd, np.clip(g.reacquire_return_gain * dq, g.qdot_min, g.qdot_max),
-                                       rtol=0, atol=1e-6)
+            np.testing.assert_allclose(qd, want, rtol=0, atol=1e-12)
             np.testing.assert_allclose(tau, kv * (qd - 0.05), rtol=0, atol=1e-15)
         else:  # the Cartesian re-acquire: toward the target in front (−n), not the posture
             v = kin.tip_jacobians[0] @ qd
@@ -827,9 +839,10 @@ def test_reacquire_return_ends_at_the_posture_and_a_new_episode_starts_fresh():
     g = ctrl.config.gait
     dt = ctrl.config.control_dt
     t = g.reacquire_after
-    while not ctrl.counters["reacquire_returns"]:
+    while not ctrl.counters["reacquire_returns"] and t < g.reacquire_after + 2 * g.reacquire_stall:
         _reacquire_at(ctrl, kin, c, t)
         t += dt
+    assert ctrl.counters["reacquire_returns"] == 1
     q = kin.q.copy()
     _, _, d = _reacquire_at(ctrl, kin, c, t, q=q)
     assert d.faults & FAULT_BITS["reacquire_return"]

@@ -1,0 +1,113 @@
+"""The controller's state machine: the torque on the tick the approach hands over to HOLD,
+QualityConfig.min_hold_time (all four fingers), the timers on the tick grid, and a gait's
+start reported even when its LP fails at once."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from stack.config import ConfigError, ControllerConfig, config_from_dict
+from stack.controller import Mode
+from stack.messages import Tactile
+from stack.solvers.problems import Solution
+from tests.stack.test_faults import Loop
+
+
+def test_the_first_hold_tick_commands_the_force_law_only():
+    """τ = J_hᵀ f* + N(q) on the tick the approach switches to HOLD: no approach spring."""
+    loop = Loop(solver="exact")
+    ctrl = loop.ctrl
+    while loop.obs.t < 1.0:
+        was = ctrl.mode
+        cmd, diag = ctrl.step(loop.obs)
+        if was == Mode.APPROACH and ctrl.mode == Mode.HOLD:
+            kin = ctrl.model.kinematics(loop.obs.q)
+            c = ctrl._contacts(loop.obs, kin)
+            law = kin.gravity + np.einsum("kji,kj->ki", c.jacobians, diag.forces.reshape(4, 3)).reshape(12)
+            np.testing.assert_allclose(cmd.tau, law, rtol=0, atol=1e-12)
+            return
+        loop.obs = loop.plant.step(cmd)
+    pytest.fail("no hand-over to HOLD in 1 s")
+
+
+def test_min_hold_time_counts_while_all_four_fingers_hold():
+    """A holder that leaves during a gait aborts it; the next gait starts only
+    ``min_hold_time`` after it touches again (not on that tick)."""
+    loop = Loop(solver="exact")
+    off0, off1, holder = 4.49, 4.89, 3
+
+    def blank(lp, obs):
+        if off0 - 1e-9 <= obs.t < off1 - 1e-9:
+            tac = obs.tactile
+            flags = np.array(tac.in_contact, bool)
+            force = np.array(tac.normal_force, float)
+            loc = np.array(tac.location, float)
+            flags[holder], force[holder], loc[holder] = False, 0.0, 0.0
+            return dataclasses.replace(obs, tactile=Tactile(flags, force, loc))
+        return None
+
+    loop.run(5.6, hook=blank)
+    log = loop.ctrl.gait_log
+    assert any(g["kind"] == "abort" and off0 <= g["end"] < off1 for g in log), log  # the blank aborted a gait
+    starts = [g["start"] for g in log if g["start"] > off0]
+    if loop.ctrl.mode == Mode.GAIT and loop.ctrl.gait_since > off0:
+        starts.append(loop.ctrl.gait_since)
+    assert starts, "no gait after the holder came back"
+    assert min(starts) >= off1 + loop.ctrl.config.quality.min_hold_time - 1e-6, starts
+
+
+def test_every_gait_starts_min_hold_time_after_all_four_fingers_hold_again():
+    """The plant's clock adds 2 ms in floating point; every gait of a nominal run starts
+    exactly min_hold_time (0.3 s: 150 ticks) after the first tick of HOLD with all four
+    fingers in contact (before: 150 or 151 ticks by rounding, counted from HOLD's start
+    even when a finger hopped off after it)."""
+    loop = Loop(solver="exact")
+    loop.run(9.5)
+    dt = loop.ctrl.config.control_dt
+    starts = [g["start"] for g in loop.ctrl.gait_log[1:]]
+    assert len(starts) >= 3
+    t = np.array([r[0] for r in loop.rows])
+    four = np.array([r[1] == int(Mode.HOLD) and r[4] == 4 for r in loop.rows])
+    waits = set()
+    for s in starts:
+        i = int(np.flatnonzero(np.isclose(t, s, rtol=0, atol=1e-9))[0])  # the start tick (GAIT on its row)
+        j = i - 1
+        while j > 0 and four[j - 1]:
+            j -= 1
+        waits.add(round((t[i] - t[j]) / dt, 6))
+    assert waits == {round(loop.ctrl.config.quality.min_hold_time / dt, 6)}, waits
+
+
+def test_min_duration_must_be_positive():
+    with pytest.raises(ConfigError, match="min_duration"):
+        config_from_dict({"gait": {"min_duration": 0.0}})
+
+
+def test_a_gait_whose_lp_fails_on_its_first_tick_reports_its_start():
+    """lp_fail_abort_ticks = 1 aborts a gait on its first failed LP, but not on its start
+    tick: every counted gait has its 'start' event, which the run's gait_count counts."""
+    cfg = config_from_dict({"solver": "exact", "fault": {"lp_fail_abort_ticks": 1}})
+    loop = Loop(config=cfg)
+    events = []
+    ctrl = loop.ctrl
+    solve = ctrl.lp_solver.solve
+    failing = {"on": False}
+
+    def lp(problem):
+        sol = solve(problem)
+        return Solution(None, "max_iter", sol.solver) if failing["on"] else sol
+
+    ctrl.lp_solver.solve = lp  # instance attribute: this controller only
+    while loop.obs.t < 6.0:
+        failing["on"] = 4.0 <= loop.obs.t < 4.6
+        cmd, diag = ctrl.step(loop.obs)
+        if diag.gait_event:
+            events.append((loop.obs.t, diag.gait_event))
+        loop.obs = loop.plant.step(cmd)
+    failed = [e for t, e in events if 4.0 <= t < 4.6]
+    assert "start" in failed and "abort" in failed, events  # a gait started and was aborted in the window
+    starts = sum(e == "start" for _, e in events)
+    assert starts == ctrl.counters["gaits"], (events, ctrl.counters["gaits"])
