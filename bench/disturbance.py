@@ -1,6 +1,6 @@
 r"""Push map (paper Fig. 9, widened): how hard and when the object can be pushed.
 
-    .venv/bin/python -m bench.disturbance                    # 2 objects × 3 pushes × 3 times × 3 variants, 40 s (≈ 8 min)
+    .venv/bin/python -m bench.disturbance                    # 2 objects × 3 pushes × 3 times × 4 variants, 40 s (≈ 11 min)
     .venv/bin/python -m bench.disturbance --forces 2 --at 10 --objects cylinder --variants default
     .venv/bin/python -m bench.disturbance --render-only      # rewrite the Markdown from the JSON
     .venv/bin/python -m bench.disturbance --directions x+ x- y+ y- z+ z- --forces 2 4 --at 17 \
@@ -18,15 +18,16 @@ episodes), the rotation, gaits, gait aborts and deferrals, and the time off trac
 
 ``--variants`` also runs every cell with parts of the controller's own push handling
 switched off, to show what each does beyond the case it was set from (default: the first
-three): ``default``; ``no pause`` (``task.pause_off_track = false``: gaits are held off
+four): ``default``; ``no pause`` (``task.pause_off_track = false``: gaits are held off
 while the object is off track, but the desired motion goes on); ``no off-track gate``
 (``gait.track_*`` = 1000: never off track, i.e. the controller without the gate); ``no
-start check`` (``gait.start_torque_fraction = 1.0``: a gait is taken back only if its
-holders would need more than the whole effort limit); and, on request, ``stiff``: the
+feedforward`` (``force.sliding_feedforward = false``: the holders carry W_des only, the
+sliding finger's push and drag are left to the impedance error, as the paper's eq. 12 and
+``bench/configs/no_feedforward.toml``); ``no start check``
+(``gait.start_torque_fraction = 1.0``: a gait is taken back only if its holders would need
+more than the whole effort limit); and, on request, ``stiff``: the
 translational gains of eq. (11) 4× the paper's (K = 200 N/m, B = 10 N·s/m, I = 200
-N/(m·s); the paper's K = 50 N/m lets a 4 N push move the object by 50-80 mm), and
-``feedforward`` (``force.sliding_feedforward = true``: the holders also carry the sliding
-finger's filtered push during a gait, as ``bench/configs/feedforward.toml``).
+N/(m·s); the paper's K = 50 N/m lets a 4 N push move the object by 50-80 mm).
 
 Cells run ``--jobs`` at a time in separate processes (default 2 = the cores here). Writes
 ``bench/results/disturbance.{md,json}`` (``--out``).
@@ -59,7 +60,7 @@ VARIANTS = {
     "no start check": {"gait": {"start_torque_fraction": 1.0}},
     "stiff": {"impedance": {"K": [200.0, 200.0, 200.0, 10.0, 10.0, 2.5], "B": [10.0, 10.0, 10.0, 0.1, 0.1, 0.025],
                             "I": [200.0, 200.0, 200.0, 1.0, 1.0, 0.25]}},
-    "feedforward": {"force": {"sliding_feedforward": True, "sliding_feedforward_time": 0.05}},
+    "no feedforward": {"force": {"sliding_feedforward": False}},
 }
 #: Push directions by command-line name (world frame; z is up, so ``z-`` pushes the object
 #: down). Names and table labels (``+x`` … ``-z``, :func:`stack.experiment.direction_label`)
@@ -67,7 +68,7 @@ VARIANTS = {
 DIRECTIONS = {"x+": (1.0, 0.0, 0.0), "x-": (-1.0, 0.0, 0.0), "y+": (0.0, 1.0, 0.0), "y-": (0.0, -1.0, 0.0),
               "z+": (0.0, 0.0, 1.0), "z-": (0.0, 0.0, -1.0)}
 #: The variants run by default (``no start check`` only on request: it fires in 0-2 cells).
-DEFAULT_VARIANTS = ("default", "no pause", "no off-track gate")
+DEFAULT_VARIANTS = ("default", "no pause", "no off-track gate", "no feedforward")
 
 
 def cell_name(obj: str, force: float, at: float, variant: str, direction: str = "x+") -> str:
@@ -152,8 +153,9 @@ _VARIANT_NOTES = {
                       "more than the whole effort limit; the default 0.6 takes it back above 60 %",
     "stiff": "translational impedance 4× the paper's: `impedance.K` = 200 N/m, `B` = 10 N·s/m (the paper's damping ratio, "
              "B / (2 √(K m)) = 0.5 with the 0.5 kg object), `I` = 200 N/(m·s), rotation as the paper",
-    "feedforward": "`force.sliding_feedforward = true`: during a gait the holders also carry the sliding finger's "
-                   "measured normal push, low-pass filtered over 50 ms (`bench/configs/feedforward.toml`)",
+    "no feedforward": "`force.sliding_feedforward = false`: the holders carry the impedance wrench W_des only, the "
+                      "sliding finger's push and friction drag are left to the impedance error (the paper's eq. 12; "
+                      "`bench/configs/no_feedforward.toml`)",
     "no off-track gate": "`gait.track_position_error`, `track_orientation_error`, `track_velocity_error` = 1000: "
                          "never off track, gaits start and run whatever the tracking error and the desired motion "
                          "never pauses (the controller before the gate)",

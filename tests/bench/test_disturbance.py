@@ -60,7 +60,7 @@ def test_every_variant_is_a_valid_controller_configuration():
     for name, overrides in dist.VARIANTS.items():
         config_from_dict(overrides)  # raises on an unknown or bad field
         assert name == "default" or name in dist._VARIANT_NOTES
-    assert config_from_dict(dist.VARIANTS["feedforward"]).force.sliding_feedforward
+    assert not config_from_dict(dist.VARIANTS["no feedforward"]).force.sliding_feedforward
 
 
 @pytest.mark.parametrize("argv, message", [
