@@ -370,16 +370,16 @@ class ForceConfig:
             and vision), and the moment of both about the object's position; each low-pass
             filtered with time constant ``sliding_feedforward_time`` [s] and reset at the
             gait's start (the finger hops: tactile p50 0.1, p99 0.8 N). Measured
-            (2026-12-18, 40 s, 2 runs in parallel): the reproduction 63 of 63 held, the
-            cylinder 1.7 mm / 3.7 mrad and the ellipsoid 1.9 mm / 5.3 mrad with every
-            solver (without: 3.7 / 4.8 and 4.0 / 5.3), every 40 s row 1.6-3.9 mm; the
-            corners (``bench/results/corners.md``) 48 of 48 within 5 mm and 0.02 rad,
-            1.6-3.7 mm (without: 42 of 48, 2.3-5.5 mm). The large ellipsoid's 90 s run
-            peaks at 5.1 mm (piqp, exact; proxsuite 3.7) in a gait whose finger left the
-            surface (without: 4.6-4.9 mm). ``"push"``, the normal push only, with
-            neither drag nor moment (the option before 2026-12-18), dropped the 0.7 kg
-            ellipsoid 20 % smaller at friction 0.7 in the corners. Off:
-            ``bench/configs/no_feedforward.toml``.
+            (2026-12-18, 40 s; the same code without it: ``bench/configs/no_feedforward.toml``,
+            ``bench/results/*_no_feedforward.md``): the reproduction holds 63 of 63 either
+            way; the cylinder 1.7 mm / 3.7 mrad and the ellipsoid 1.9 mm / 5.3 mrad with
+            every solver (without: 3.7 / 4.8 and 4.0 / 5.3), every 40 s row 1.6-3.9 mm
+            (2.5-5.0), the stress row 2.0-2.1 mm (5.1-5.6); the corners 48 of 48 within
+            5 mm and 0.02 rad, 1.6-3.7 mm (44 of 48, 2.4-5.9 mm). The large ellipsoid's
+            90 s run peaks at 5.1 mm (piqp, exact; proxsuite 3.7; without: 4.6-4.7) for
+            0.1 s in a gait whose finger left the surface at its start. ``"push"``, the
+            normal push only (the option before 2026-12-18, off then), dropped the 0.7 kg
+            ellipsoid 20 % smaller at friction 0.7 in the corners.
         sliding_feedforward_model: ``"full"`` (push, drag and their moment) or
             ``"push"`` (the normal push only).
         sliding_feedforward_time: Time constant of that filter [s].
@@ -471,8 +471,9 @@ class TaskConfig:
             ``QualityConfig.w2`` instead (0.12) held the large one only until 62 s and
             dropped the small one at 20 s: Q_o scales with the object's size², Q_h does not.
             With the compliant default contact (0.01) the default ellipsoid no longer
-            reaches the floor in 90 s (17.60 rad); the large one waits 5.3-6.3 s of
-            its 90 (16.36-16.56 rad with the three solvers, ``bench/results/reproduction.md``).
+            reaches the floor in 90 s (17.61 rad); the large one waits 2.9-9.9 s of
+            its 90 (15.63-17.02 rad with the three solvers, ``bench/results/reproduction.md``;
+            without ``ForceConfig.sliding_feedforward`` 5.9-6.8 s, 16.25-16.43 rad).
         pause_wound_hysteresis: How far above ``pause_wound`` Q_h must rise before the
             motion goes on [1].
     """
