@@ -209,12 +209,9 @@ def _is_real(x) -> bool:
 def _flags(name: str, x) -> np.ndarray:
     """Contact flags (4,) as 0/1 floats; raises :class:`CodecError` (``"value"``) unless
     each is a bool or exactly 0 or 1 (0.5, 2 or NaN are no flag)."""
-    a = np.asarray(x)
-    if a.dtype != np.bool_:
-        f = np.asarray(a, dtype=np.float64) if a.dtype.kind in "iuf" else None
-        if f is None or not np.isin(f, (0.0, 1.0)).all():
-            raise CodecError("value", f"{name}: contact flags must be booleans or 0/1, got {a.tolist()!r}")
-    return np.asarray(a, dtype=np.float64)
+    if not Tactile.are_flags(x):
+        raise CodecError("value", f"{name}: contact flags must be booleans or 0/1, got {np.asarray(x).tolist()!r}")
+    return np.asarray(x, dtype=np.float64)
 
 
 def _floats(name: str, parts: list, size: int) -> np.ndarray:
@@ -236,8 +233,6 @@ def encode_observation(obs: Observation, rig: str, epoch: int = 0, wall_time: fl
     contact flags other than booleans or 0/1 and negative normal forces: what the decoder
     refuses is never put on the wire)."""
     tac = obs.tactile
-    if np.size(tac.in_contact) != 4:
-        raise CodecError("size", f"observation.in_contact: expected 4 values, got {np.size(tac.in_contact)}")
     parts = [obs.q, obs.qdot, obs.tau, _flags("observation.in_contact", tac.in_contact), tac.normal_force, tac.location,
              obs.object_pos, obs.object_quat, obs.object_linvel, obs.object_angvel]
     for (name, n), p in zip(OBSERVATION_FIELDS, parts):

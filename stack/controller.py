@@ -389,7 +389,7 @@ def _tracking_kernel(v, tip_pos, normals, q, in_contact, t, reacquire_after, anc
             off_since[k] = math.nan
         elif math.isnan(off_since[k]):
             off_since[k] = t
-        far[k] = t - off_since[k] >= reacquire_after - 1e-9  # NaN (in contact): False
+        far[k] = t - off_since[k] >= reacquire_after - _SLACK  # NaN (in contact): False
     rot = forces._rotation_error_kernel(R, des_rot)
     for i in range(3):
         e[i] = v[_OBS_POS + i] - des_pos[i]
@@ -694,6 +694,32 @@ class DualStageController:
         except ValueError as exc:
             self.last_fault = f"eq. 9, finger {k}: {exc}"
             return np.full(3, np.nan)
+
+    def _holders_wrench(self, c: _Contacts, b: int, qdot_b: np.ndarray, W_des: np.ndarray) -> np.ndarray:
+        """What the holders carry during a gait of finger ``b`` (ForceConfig.sliding_feedforward,
+        ours): ``W_des`` (6,) [N, N·m] minus the sliding finger's measured normal push −f_n n_b,
+        low-pass filtered (it hops), and with the ``"full"`` model minus its friction drag
+        (:meth:`_sliding_drag`, filtered the same way) and the moment of its whole force F
+        about the object's position: ``W_des − (F, r × F)``. Updates the filters."""
+        f = self.config.force
+        f_n = float(c.force[b]) if c.in_contact[b] else 0.0
+        alpha = min(1.0, self.config.control_dt / f.sliding_feedforward_time)
+        self._push_b += alpha * (f_n - self._push_b)
+        W_hold = W_des.copy()
+        W_hold[:3] += self._push_b * c.normals[b]  # minus its force −f n_b on the object
+        if f.sliding_feedforward_model == "full":
+            target = self._sliding_drag(c, b, qdot_b, f_n) if f_n > 0.0 else (0.0, 0.0, 0.0)
+            d, n, p, x = self._drag_b, c.normals[b], c.points[b], self._obs_v[_OBS_POS:_OBS_QUAT]
+            for i in range(3):
+                d[i] += alpha * (target[i] - d[i])
+            Fx, Fy, Fz = (d[0] - self._push_b * n[0], d[1] - self._push_b * n[1],
+                          d[2] - self._push_b * n[2])  # its force on the object [N]
+            rx, ry, rz = p[0] - x[0], p[1] - x[1], p[2] - x[2]
+            W_hold[:3] -= d
+            W_hold[3] -= ry * Fz - rz * Fy
+            W_hold[4] -= rz * Fx - rx * Fz
+            W_hold[5] -= rx * Fy - ry * Fx
+        return W_hold
 
     def _sliding_drag(self, c: _Contacts, b: int, qdot_b: np.ndarray, f_n: float) -> tuple[float, float, float]:
         """The friction force [N] the sliding finger ``b`` pressing with ``f_n`` [N] drags the
@@ -1015,30 +1041,7 @@ class DualStageController:
         if self.mode == Mode.GAIT:
             active[self.breaking] = False
             if cfg.force.sliding_feedforward:
-                # ForceConfig.sliding_feedforward (ours): the holders also carry the force of
-                # the sliding finger's measured normal push, low-pass filtered (it hops)
-                b = self.breaking
-                f_n = float(c.force[b]) if c.in_contact[b] else 0.0
-                alpha = min(1.0, cfg.control_dt / cfg.force.sliding_feedforward_time)
-                self._push_b += alpha * (f_n - self._push_b)
-                W_hold = W_des.copy()
-                W_hold[:3] += self._push_b * c.normals[b]  # minus its force −f n_b on the object
-                if cfg.force.sliding_feedforward_model == "full":
-                    # and the friction its sliding drags the object with, μ f_n along the
-                    # contact's velocity relative to the object (joints, vision), low-pass
-                    # filtered the same way, and the moment of its whole force F about the
-                    # object's position: the holders carry W_des − (F, r × F)
-                    target = self._sliding_drag(c, b, qdot[b], f_n) if f_n > 0.0 else (0.0, 0.0, 0.0)
-                    d, n, p, x = self._drag_b, c.normals[b], c.points[b], self._obs_v[_OBS_POS:_OBS_QUAT]
-                    for i in range(3):
-                        d[i] += alpha * (target[i] - d[i])
-                    Fx, Fy, Fz = (d[0] - self._push_b * n[0], d[1] - self._push_b * n[1],
-                                  d[2] - self._push_b * n[2])  # its force on the object [N]
-                    rx, ry, rz = p[0] - x[0], p[1] - x[1], p[2] - x[2]
-                    W_hold[:3] -= d
-                    W_hold[3] -= ry * Fz - rz * Fy
-                    W_hold[4] -= rz * Fx - rx * Fz
-                    W_hold[5] -= rx * Fy - ry * Fx
+                W_hold = self._holders_wrench(c, self.breaking, qdot[self.breaking], W_des)
         fqp, sol = self._solve_forces(c, active, W_hold, diag)
         if diag.gait_event == "start" and (sol is None or not sol.success
                                            or self._holders_overloaded(kin, c, fqp.forces(sol.x))):

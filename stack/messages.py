@@ -42,13 +42,20 @@ class Tactile:
     normal_force: np.ndarray
     location: np.ndarray
 
+    @staticmethod
+    def are_flags(flags) -> bool:
+        """Whether ``flags`` are contact flags: booleans, or numbers that are exactly 0 or 1
+        (0.5, 2 or NaN are no flag)."""
+        a = np.asarray(flags)
+        return a.dtype == np.bool_ or (a.dtype.kind in "iuf" and bool(np.isin(a, (0, 1)).all()))
+
     def validate(self) -> "Tactile":
         """Raise :class:`MessageError` on wrong shapes, non-finite values, contact flags
         other than booleans or 0/1, and negative forces."""
         flags = np.asarray(self.in_contact)
         if flags.shape != (4,):
             raise MessageError(f"tactile.in_contact: expected shape (4,), got {flags.shape}")
-        if flags.dtype != np.bool_ and not (flags.dtype.kind in "iuf" and np.isin(flags, (0, 1)).all()):
+        if not self.are_flags(flags):
             raise MessageError(f"tactile.in_contact: flags must be booleans or 0/1, got {flags.tolist()!r}")
         f = _check("tactile.normal_force", self.normal_force, (4,))
         if (f < 0).any():
