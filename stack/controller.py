@@ -245,15 +245,21 @@ class Diagnostics:
         wire format allows NaN in diagnostics, not inf."""
         d = self.desired
         t = self.times
-        parts = [
-            self.mode, self.breaking, self.Q, self.Q_o, self.Q_h, self.qdot_rate, self.qdot_des,
-            self.lp_status in ("", "solved"), self.qp_status in ("", "solved"), self.lp_repaired,
-            GAIT_EVENTS[self.gait_event], d is not None, self.pose_error,
-            d.position if d is not None else np.full(3, np.nan), d.yaw if d is not None else np.nan,
-            self.forces, self.in_contact, t.get("kinematics", 0.0), t.get("quality", 0.0),
-            t.get("lp", 0.0), t.get("qp", 0.0), t.get("total", 0.0), t.get("cpu", 0.0), self.faults,
-        ]
-        v = np.hstack([np.asarray(x, dtype=float).ravel() for x in parts])
+        v = np.empty(DIAG_SIZE)  # filled slice by slice in the DIAG_FIELDS order (no temporaries)
+        v[0:6] = (self.mode, self.breaking, self.Q, self.Q_o, self.Q_h, self.qdot_rate)
+        v[6:9] = self.qdot_des
+        v[9:14] = (self.lp_status in ("", "solved"), self.qp_status in ("", "solved"), self.lp_repaired,
+                   GAIT_EVENTS[self.gait_event], d is not None)
+        v[14:20] = self.pose_error
+        if d is not None:
+            v[20:23] = d.position
+            v[23] = d.yaw
+        else:
+            v[20:24] = np.nan
+        v[24:36] = np.ravel(self.forces)
+        v[36:40] = self.in_contact
+        v[40:47] = (t.get("kinematics", 0.0), t.get("quality", 0.0), t.get("lp", 0.0), t.get("qp", 0.0),
+                    t.get("total", 0.0), t.get("cpu", 0.0), self.faults)
         v[np.isinf(v)] = np.nan
         return v
 
