@@ -303,12 +303,34 @@ class GaitConfig:
             0.5 s at 2.5 s, piqp): without the gate gaits started at 23 and 33 mm off, and
             a holder whose normal force had dropped to 1 N slipped off.
         track_dwell: How long the object must be back on track before a gait may start [s].
+        clearance_weight, clearance_on: Ours, not in the paper: the gait LP's objective
+            also turns the breaking finger's distal link away from the surface while it
+            leans into it (:func:`stack.planner.clearance_coefficients`: while
+            ``h = d·n < clearance_on`` [1], ``d`` the link's axis from the fingertip toward
+            the distal joint, ``n`` the sensed normal (the last one while the tip is off
+            the surface); weight [1/rad per unit of ``h``], against eq. 7's ``c`` whose norm
+            is ≈ 0.012 1/rad in gaits; 0: the paper's objective). The tactile sensors are
+            in the fingertips only, so a distal link lying on the object is a contact the
+            controller cannot see. Measured (20 % larger ellipsoid, 90 s, piqp): without
+            the term a distal link lay on the object in 5 % of the ticks, with up to 1.8 N
+            (at ``h`` between −0.33 and −0.37), each time for ≈ 0.1–0.9 s while that
+            finger held just before its next gait: its gaits had placed it at ``h`` ≈ 0–0.2
+            and the object turning under it took ``h`` down by another ≈ 0.35. Finger 0's
+            pushed the object 5.1 mm off at 40.2 s. With the term (weight 0.05 or 0.1,
+            ``clearance_on`` 0) no link touched it in 90 s and the run stayed within
+            2.1–2.3 mm; weight 0.2 with ``clearance_on`` 0.3 overrode the quality (6.3 mm).
+            The default ellipsoid leans in a little (``h`` ≥ −0.09; the term acts on 5 %
+            of its LP ticks in 20 s), the default cylinder not at all. While it acts, the
+            gait ends on the LP's own objective (``termination``), and ``qdot_rate`` stays
+            eq. 7's Q̇. The threshold 0 leaves the margin that turning takes: placed at
+            ``h`` ≥ 0, a finger reaches its next gait before its link comes down to −0.35.
         termination: Which Q̇ is compared with δ: ``"achievable"`` (ours): the
             best Q̇ over (8b)+(8c) without the rate bound (8d), i.e. the quality can no
             longer be improved along the surface (a stationary point of Q, cf. the
             gradient-projection reading of Sec. 4.3); ``"planned"`` (default, the paper): the LP optimum
             cᵀq̇_des with (8d), which with σ-limited velocity can fall below δ while the
-            finger is still far from a better place.
+            finger is still far from a better place. While the clearance term acts, ``c``
+            here is the LP's objective with the term.
     """
 
     qdot_min: float = spec_field(-1.0, NEGATIVE)
@@ -336,6 +358,8 @@ class GaitConfig:
     track_orientation_error: float = spec_field(0.05, POSITIVE)
     track_velocity_error: float = spec_field(0.05, POSITIVE)
     track_dwell: float = spec_field(0.5, NON_NEGATIVE)
+    clearance_weight: float = spec_field(0.1, NON_NEGATIVE)
+    clearance_on: float = spec_field(0.0, Range(-1.0, 1.0, lo_closed=True, hi_closed=True))
     termination: str = spec_field("planned", ("achievable", "planned"))
 
     def __post_init__(self) -> None:

@@ -513,7 +513,7 @@ class DualStageController:
         #: ``lost_ticks`` and ``fallback_hold_ticks`` count ticks, ``last_lost_s`` is the
         #: duration of the last LOST episode that ended in a re-grasp [s].
         self.counters: dict[str, int | float] = {
-            "lp_fail": 0, "qp_fail": 0, "lp_repaired": 0, "gaits": 0, "gait_aborts": 0,
+            "lp_fail": 0, "qp_fail": 0, "lp_repaired": 0, "clearance_ticks": 0, "gaits": 0, "gait_aborts": 0,
             "lost_episodes": 0, "regrasps": 0, "lost_ticks": 0, "last_lost_s": 0.0,
             "lp_fail_aborts": 0, "fallback_holds": 0, "fallback_hold_ticks": 0,
             "nonfinite_obs": 0, "math_faults": 0, "nonfinite_guards": 0, "torque_clips": 0,
@@ -985,7 +985,14 @@ class DualStageController:
                 coef = quality.quality_rate_coefficients(
                     p_static, c.points[b], c.jacobians[b], q[b], self.q_min[b], self.q_max[b],
                     self.q_thres[b], cfg.quality.w1, cfg.quality.w2, check=self._check)
-                glp = planner.build_gait_lp(coef, a, self.qdot_des_prev, g.qdot_min, g.qdot_max, g.sigma,
+                obj = coef  # the LP's objective (8a): eq. 7's c, with the distal-clearance term (ours)
+                if g.clearance_weight > 0.0:
+                    cl = planner.distal_clearance(kin.tip_rotations[b] @ self.model.distal_axes[b],
+                                                  kin.tip_angular_jacobians[b], c.normals[b])
+                    obj = planner.clearance_coefficients(coef, cl, g.clearance_weight, g.clearance_on)
+                    if obj is not coef:
+                        self.counters["clearance_ticks"] += 1
+                glp = planner.build_gait_lp(obj, a, self.qdot_des_prev, g.qdot_min, g.qdot_max, g.sigma,
                                             check=self._check)
             except ValueError as exc:  # non-finite data (e.g. a NaN Jacobian): LP not solvable
                 glp = None
@@ -1011,7 +1018,7 @@ class DualStageController:
             times["lp"] = time.perf_counter() - t_lp0
             self.qdot_des_prev = qdot_des
             diag.qdot_des = qdot_des
-            diag.qdot_rate = float(coef @ qdot_des)
+            diag.qdot_rate = float(coef @ qdot_des)  # Q̇ of eq. (7), what Fig. 8 shows
             if self._lp_fail_run >= cfg.fault.lp_fail_abort_ticks and diag.gait_event != "start":
                 # persistent LP failure: abort (not on the gait's first tick: its start is
                 # reported); the finger presses back in the force stage
@@ -1020,11 +1027,15 @@ class DualStageController:
             else:
                 tau[sl] += self._press(b, c, qdot[b], qdot_des)
                 elapsed = obs.t - self.gait_since
+                # the rate compared with δ is that of the LP's objective (Q̇ while the
+                # clearance term is off)
                 if g.termination == "achievable" and glp is not None:
                     best = self._achievable.solve(LinearProgram(
-                        -coef, a, 0.0, np.full(3, g.qdot_min), np.full(3, g.qdot_max)))
+                        -obj, a, 0.0, np.full(3, g.qdot_min), np.full(3, g.qdot_max)))
                     rate = -best.objective if best.success else float("nan")
                     diag.qdot_achievable = rate
+                elif glp is not None and obj is not coef:
+                    rate = float(obj @ qdot_des)
                 else:
                     rate = diag.qdot_rate
                 done = (elapsed >= g.min_duration - _SLACK and rate < g.delta) or elapsed >= g.max_duration - _SLACK

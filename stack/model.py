@@ -146,6 +146,16 @@ class HandModel:
         self.tip_frames = [self.model.getFrameId(t) for t in TIP_LINKS]
         if any(fid >= len(self.model.frames) for fid in self.tip_frames):
             raise ValueError(f"URDF {self.urdf} lacks fingertip links {TIP_LINKS}")
+        #: Per finger, the unit vector from the fingertip centre toward the joint that carries
+        #: it (the distal joint), in the fingertip link's frame [1]: the distal link's axis.
+        self.distal_axes = np.empty((N_FINGERS, 3))
+        for k, fid in enumerate(self.tip_frames):
+            placement = self.model.frames[fid].placement  # the tip frame in its joint's frame
+            v = -placement.rotation.T @ placement.translation
+            norm = float(np.linalg.norm(v))
+            if norm == 0.0:
+                raise ValueError(f"URDF {self.urdf}: fingertip {TIP_LINKS[k]} sits on its joint (no distal link axis)")
+            self.distal_axes[k] = v / norm
         if armature is not None:
             self.model.armature = np.full(self.model.nv, float(armature))
         self.q_min = self.model.lowerPositionLimit[self.pin_index].copy()

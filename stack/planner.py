@@ -7,7 +7,10 @@ Per control tick (2 ms) for the breaking finger ``I_b``:
 1. :func:`stack.quality.quality_rate_coefficients` gives ``c`` with ``Q̇ = cᵀ q̇`` (eq. 7);
 2. :func:`build_gait_lp` builds LP (8) — ``max cᵀq̇`` s.t. velocity bounds (8b), tangency
    ``n_Ibᵀ J q̇ = 0`` (8c) and the rate limit ``‖q̇ − q̇_des,prev‖_∞ ≤ σ`` (8d) — as a
-   :class:`~stack.solvers.problems.LinearProgram` in minimisation form;
+   :class:`~stack.solvers.problems.LinearProgram` in minimisation form.
+   Ours, not in the paper: while the finger's distal link leans into the surface,
+   :func:`clearance_coefficients` adds a term to the objective that turns it away
+   (:func:`distal_clearance`; ``GaitConfig.clearance_weight``);
 3. a solver backend returns ``q̇_des``; :func:`velocity_force_torque` turns it into the
    finger torque of eq. (9);
 4. the gait ends when ``Q̇ = cᵀ q̇_des < δ`` (end of Sec. 4.2; :func:`should_terminate` is that
@@ -25,6 +28,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -36,7 +40,10 @@ __all__ = [
     "REPAIR_NONE",
     "REPAIR_RECENTRED",
     "REPAIR_VELOCITY_BOX",
+    "Clearance",
     "build_gait_lp",
+    "clearance_coefficients",
+    "distal_clearance",
     "velocity_force_torque",
     "should_terminate",
 ]
@@ -217,6 +224,60 @@ def _gait_lp_kernel(c, a, qdot_prev, vmin, vmax, sigma):  # pragma: no cover (co
     for i in range(3):
         lb[i], ub[i] = vmin[i], vmax[i]
     return cost, lb, ub, REPAIR_VELOCITY_BOX
+
+
+class Clearance(NamedTuple):
+    """How far the breaking finger's distal link leans away from the surface.
+
+    Attributes:
+        h: ``d·n`` [1]: ``d`` the distal link's unit axis from the fingertip centre toward
+            the distal joint, ``n`` the outward surface normal at the contact. ``h < 0``: the
+            link leans into the tangent plane (on this hand it lies on the object once
+            ``h ≈ −0.35``: the 20 % larger ellipsoid, ``bench/results/reproduction.md``).
+        gradient: ``∂h/∂q`` of the finger's three joints with ``n`` held fixed, shape (3,)
+            [1/rad]: ``ḋ = ω × d`` with ``ω = J_ω q̇``, so ``ḣ = q̇ᵀ J_ωᵀ (d × n)``.
+    """
+
+    h: float
+    gradient: np.ndarray
+
+
+def distal_clearance(distal_axis, angular_jacobian, normal) -> Clearance:
+    """:class:`Clearance` of one finger (ours, not in the paper; shape-free: the normal is
+    the tactile one, the axis and Jacobian come from the hand's kinematics).
+
+    Args:
+        distal_axis: Unit axis of the distal link in the world frame, from the fingertip
+            centre toward the distal joint, shape (3,) [1].
+        angular_jacobian: Angular Jacobian of the fingertip link (rigid with the distal
+            link), shape (3, 3) [1]: ``ω = J_ω q̇``.
+        normal: Outward unit surface normal at the contact (from the object toward the
+            fingertip), shape (3,) [1].
+    """
+    d = _array("distal_axis", distal_axis, (_N,))
+    Jw = _array("angular_jacobian", angular_jacobian, (_N, _N))
+    n = _array("normal", normal, (_N,))
+    return Clearance(float(d @ n), Jw.T @ np.cross(d, n))
+
+
+def clearance_coefficients(c, clearance: Clearance, weight: float, h_on: float) -> np.ndarray:
+    """The gait LP's objective (8a) with the distal-clearance term (ours, not in the paper).
+
+    ``c + weight·(h_on − h)·∂h/∂q`` while ``h < h_on``, else ``c`` unchanged (the same array):
+    the LP then also turns the distal link away from the surface, in proportion to how far
+    it leans in. The tactile sensors are in the fingertips only, so a link lying on the
+    object is a contact the controller cannot see: its push (≈ 1 N) goes into no force
+    balance of eq. (12). ``weight = 0`` is the paper's objective.
+
+    Args:
+        c: Quality-rate coefficients of eq. (7), shape (3,) [1/rad].
+        clearance: The finger's :class:`Clearance`.
+        weight: Weight of the term [1/rad per unit of ``h``], ``≥ 0``.
+        h_on: The term acts below this ``h`` [1].
+    """
+    if weight == 0.0 or clearance.h >= h_on:
+        return c
+    return c + (weight * (h_on - clearance.h)) * clearance.gradient
 
 
 def velocity_force_torque(qdot_des, qdot_act, J, n, f_des, f_act, Kv, Kf, *,

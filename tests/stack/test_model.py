@@ -162,3 +162,39 @@ def test_bad_input_is_rejected(model):
 def test_skew():
     a, b = np.array([1.0, 2, 3]), np.array([-2.0, 0.5, 4])
     np.testing.assert_allclose(skew(a) @ b, np.cross(a, b))
+
+
+def test_distal_axes_point_from_the_tip_to_the_distal_joint(model):
+    """The distal axis (tip frame) in the world is the unit vector from the tip centre
+    to the origin of the joint that carries the tip (Pinocchio's joint placement)."""
+    for q in random_configs(model, 20, seed=5):
+        kin = model.kinematics(q)
+        for k, fid in enumerate(model.tip_frames):
+            joint = model.model.frames[fid].parentJoint
+            p_joint = model.data.oMi[joint].translation
+            v = p_joint - kin.tip_positions[k]
+            np.testing.assert_allclose(kin.tip_rotations[k] @ model.distal_axes[k], v / np.linalg.norm(v),
+                                       atol=1e-12)
+            assert model.model.names[joint].endswith("_j3")
+
+
+def test_distal_clearance_gradient_finite_difference(model):
+    """∂(d·n)/∂q of stack.planner.distal_clearance (n held fixed) against central differences."""
+    from stack.planner import distal_clearance
+
+    rng = np.random.default_rng(11)
+    for q in random_configs(model, 30, seed=6):
+        kin = model.kinematics(q)
+        for k in range(4):
+            n = rng.normal(size=3)
+            n /= np.linalg.norm(n)
+            cl = distal_clearance(kin.tip_rotations[k] @ model.distal_axes[k], kin.tip_angular_jacobians[k], n)
+            fd = np.empty(3)
+            for j in range(3):
+                dq = np.zeros(12)
+                dq[3 * k + j] = FD_STEP
+                hp = (model.kinematics(q + dq).tip_rotations[k] @ model.distal_axes[k]) @ n
+                hm = (model.kinematics(q - dq).tip_rotations[k] @ model.distal_axes[k]) @ n
+                fd[j] = (hp - hm) / (2 * FD_STEP)
+            np.testing.assert_allclose(cl.gradient, fd, atol=FD_TOL)
+            assert cl.h == pytest.approx((kin.tip_rotations[k] @ model.distal_axes[k]) @ n, abs=1e-15)

@@ -166,3 +166,44 @@ def test_should_terminate():
     for delta in (0.0, -1e-5):
         with pytest.raises(ValueError, match="delta"):
             pl.should_terminate(-1.0, delta)
+
+
+def test_clearance_term_acts_only_below_h_on():
+    c = np.array([0.01, -0.004, 0.002])
+    grad = np.array([0.3, -0.8, 0.5])
+    leaning = pl.Clearance(-0.2, grad)
+    assert pl.clearance_coefficients(c, pl.Clearance(0.1, grad), 0.1, 0.0) is c  # clear of the surface
+    assert pl.clearance_coefficients(c, pl.Clearance(0.0, grad), 0.1, 0.0) is c  # at the threshold
+    assert pl.clearance_coefficients(c, leaning, 0.0, 0.0) is c  # weight 0: the paper's objective
+    np.testing.assert_allclose(pl.clearance_coefficients(c, leaning, 0.1, 0.0), c + 0.1 * 0.2 * grad, rtol=1e-15)
+    np.testing.assert_allclose(pl.clearance_coefficients(c, leaning, 0.1, 0.3), c + 0.1 * 0.5 * grad, rtol=1e-15)
+
+
+def test_the_clearance_term_turns_the_planned_motion_away_from_the_surface():
+    """With the link leaning in, the LP's optimum raises h faster than eq. (7)'s alone, and
+    still honours (8b)-(8d)."""
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        c = rng.normal(scale=0.012, size=3)
+        a = rng.normal(scale=0.05, size=3)
+        grad = rng.normal(size=3)
+        prev = rng.uniform(-0.5, 0.5, 3)
+        cl = pl.Clearance(-0.3, grad)
+        plain = solve(pl.build_gait_lp(c, a, prev, QDOT_MIN, QDOT_MAX, SIGMA).lp)
+        glp = pl.build_gait_lp(pl.clearance_coefficients(c, cl, 0.1, 0.0), a, prev, QDOT_MIN, QDOT_MAX, SIGMA)
+        turned = solve(glp.lp)
+        assert grad @ turned >= grad @ plain - 1e-9
+        assert abs(a @ turned) <= FEAS_TOL and (turned >= glp.lp.lb - FEAS_TOL).all() and (turned <= glp.lp.ub + FEAS_TOL).all()
+
+
+def test_distal_clearance_input_checks():
+    good = (np.array([0.0, 0.0, 1.0]), np.eye(3), np.array([1.0, 0.0, 0.0]))
+    cl = pl.distal_clearance(*good)
+    assert cl.h == 0.0
+    np.testing.assert_array_equal(cl.gradient, np.cross(good[0], good[2]))
+    with pytest.raises(ValueError, match="distal_axis"):
+        pl.distal_clearance(np.zeros(2), *good[1:])
+    with pytest.raises(ValueError, match="angular_jacobian"):
+        pl.distal_clearance(good[0], np.full((3, 3), np.nan), good[2])
+    with pytest.raises(ValueError, match="normal"):
+        pl.distal_clearance(*good[:2], np.array([np.inf, 0.0, 0.0]))
