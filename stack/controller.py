@@ -987,8 +987,8 @@ class DualStageController:
                     self.q_thres[b], cfg.quality.w1, cfg.quality.w2, check=self._check)
                 obj = coef  # the LP's objective (8a): eq. 7's c, with the distal-clearance term (ours)
                 if g.clearance_weight > 0.0:
-                    cl = planner.distal_clearance(kin.tip_rotations[b] @ self.model.distal_axes[b],
-                                                  kin.tip_angular_jacobians[b], c.normals[b])
+                    cl = planner.distal_clearance(kin.tip_rotations[b], self.model.distal_axes[b],
+                                                  kin.tip_angular_jacobians[b], c.normals[b], check=self._check)
                     obj = planner.clearance_coefficients(coef, cl, g.clearance_weight, g.clearance_on)
                     if obj is not coef:
                         self.counters["clearance_ticks"] += 1

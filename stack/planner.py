@@ -242,22 +242,48 @@ class Clearance(NamedTuple):
     gradient: np.ndarray
 
 
-def distal_clearance(distal_axis, angular_jacobian, normal) -> Clearance:
+def distal_clearance(tip_rotation, distal_axis, angular_jacobian, normal, *, check: bool = True) -> Clearance:
     """:class:`Clearance` of one finger (ours, not in the paper; shape-free: the normal is
     the tactile one, the axis and Jacobian come from the hand's kinematics).
 
     Args:
-        distal_axis: Unit axis of the distal link in the world frame, from the fingertip
-            centre toward the distal joint, shape (3,) [1].
+        tip_rotation: Orientation of the fingertip link in the world frame, shape (3, 3).
+        distal_axis: Unit axis of the distal link in the fingertip link's frame, from the
+            fingertip centre toward the distal joint (:attr:`stack.model.HandModel.distal_axes`),
+            shape (3,) [1].
         angular_jacobian: Angular Jacobian of the fingertip link (rigid with the distal
             link), shape (3, 3) [1]: ``ω = J_ω q̇``.
         normal: Outward unit surface normal at the contact (from the object toward the
             fingertip), shape (3,) [1].
+        check: ``False``: trusted call (see the module doc): finite, C-contiguous float64
+            arrays of these shapes (the compiled kernel's signature, :mod:`stack.jit`).
+
+    Raises:
+        ValueError: wrong shapes or non-finite input (``check=True``).
     """
-    d = _array("distal_axis", distal_axis, (_N,))
-    Jw = _array("angular_jacobian", angular_jacobian, (_N, _N))
-    n = _array("normal", normal, (_N,))
-    return Clearance(float(d @ n), Jw.T @ np.cross(d, n))
+    if check:
+        tip_rotation = np.ascontiguousarray(_array("tip_rotation", tip_rotation, (_N, _N)))
+        distal_axis = np.ascontiguousarray(_array("distal_axis", distal_axis, (_N,)))
+        angular_jacobian = np.ascontiguousarray(_array("angular_jacobian", angular_jacobian, (_N, _N)))
+        normal = np.ascontiguousarray(_array("normal", normal, (_N,)))
+    h, grad = _clearance_kernel(tip_rotation, distal_axis, angular_jacobian, normal)
+    return Clearance(h, grad)
+
+
+@kernel("Tuple((f8, f8[::1]))(f8[:, ::1], f8[::1], f8[:, ::1], f8[::1])")
+def _clearance_kernel(R, axis, Jw, n):  # pragma: no cover (compiled)
+    """``h = d·n`` and ``J_ωᵀ (d × n)`` with ``d = R axis`` (compiled, see :mod:`stack.jit`)."""
+    d0 = R[0, 0] * axis[0] + R[0, 1] * axis[1] + R[0, 2] * axis[2]
+    d1 = R[1, 0] * axis[0] + R[1, 1] * axis[1] + R[1, 2] * axis[2]
+    d2 = R[2, 0] * axis[0] + R[2, 1] * axis[1] + R[2, 2] * axis[2]
+    h = d0 * n[0] + d1 * n[1] + d2 * n[2]
+    x0 = d1 * n[2] - d2 * n[1]
+    x1 = d2 * n[0] - d0 * n[2]
+    x2 = d0 * n[1] - d1 * n[0]
+    grad = np.empty(3)
+    for j in range(3):
+        grad[j] = Jw[0, j] * x0 + Jw[1, j] * x1 + Jw[2, j] * x2
+    return h, grad
 
 
 def clearance_coefficients(c, clearance: Clearance, weight: float, h_on: float) -> np.ndarray:

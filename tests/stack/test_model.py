@@ -188,7 +188,10 @@ def test_distal_clearance_gradient_finite_difference(model):
         for k in range(4):
             n = rng.normal(size=3)
             n /= np.linalg.norm(n)
-            cl = distal_clearance(kin.tip_rotations[k] @ model.distal_axes[k], kin.tip_angular_jacobians[k], n)
+            cl = distal_clearance(kin.tip_rotations[k], model.distal_axes[k], kin.tip_angular_jacobians[k], n)
+            fast = distal_clearance(kin.tip_rotations[k], model.distal_axes[k], kin.tip_angular_jacobians[k], n,
+                                    check=False)
+            assert fast.h == cl.h and np.array_equal(fast.gradient, cl.gradient)
             fd = np.empty(3)
             for j in range(3):
                 dq = np.zeros(12)

@@ -196,14 +196,21 @@ def test_the_clearance_term_turns_the_planned_motion_away_from_the_surface():
         assert abs(a @ turned) <= FEAS_TOL and (turned >= glp.lp.lb - FEAS_TOL).all() and (turned <= glp.lp.ub + FEAS_TOL).all()
 
 
-def test_distal_clearance_input_checks():
-    good = (np.array([0.0, 0.0, 1.0]), np.eye(3), np.array([1.0, 0.0, 0.0]))
-    cl = pl.distal_clearance(*good)
-    assert cl.h == 0.0
-    np.testing.assert_array_equal(cl.gradient, np.cross(good[0], good[2]))
+def test_distal_clearance_values_and_input_checks():
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+        axis, Jw, n = rng.normal(size=3), rng.normal(size=(3, 3)), rng.normal(size=3)
+        cl = pl.distal_clearance(R, axis, Jw, n)
+        d = R @ axis
+        assert cl.h == pytest.approx(d @ n, rel=1e-14, abs=1e-15)
+        np.testing.assert_allclose(cl.gradient, Jw.T @ np.cross(d, n), rtol=1e-13, atol=1e-15)
+    good = (np.eye(3), np.array([0.0, 0.0, 1.0]), np.eye(3), np.array([1.0, 0.0, 0.0]))
+    with pytest.raises(ValueError, match="tip_rotation"):
+        pl.distal_clearance(np.eye(2), *good[1:])
     with pytest.raises(ValueError, match="distal_axis"):
-        pl.distal_clearance(np.zeros(2), *good[1:])
+        pl.distal_clearance(good[0], np.zeros(2), *good[2:])
     with pytest.raises(ValueError, match="angular_jacobian"):
-        pl.distal_clearance(good[0], np.full((3, 3), np.nan), good[2])
+        pl.distal_clearance(*good[:2], np.full((3, 3), np.nan), good[3])
     with pytest.raises(ValueError, match="normal"):
-        pl.distal_clearance(*good[:2], np.array([np.inf, 0.0, 0.0]))
+        pl.distal_clearance(*good[:3], np.array([np.inf, 0.0, 0.0]))
