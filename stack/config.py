@@ -313,12 +313,15 @@ class GaitConfig:
             in the fingertips only, so a distal link lying on the object is a contact the
             controller cannot see. Measured (20 % larger ellipsoid, 90 s, piqp): without
             the term a distal link lay on the object in 5 % of the ticks, with up to 1.8 N
-            (at ``h`` between −0.33 and −0.37), each time for ≈ 0.1–0.9 s while that
-            finger held just before its next gait: its gaits had placed it at ``h`` ≈ 0–0.2
-            and the object turning under it took ``h`` down by another ≈ 0.35. Finger 0's
-            pushed the object 5.1 mm off at 40.2 s. With the term (weight 0.05 or 0.1,
-            ``clearance_on`` 0) no link touched it in 90 s and the run stayed within
-            2.1–2.3 mm; weight 0.2 with ``clearance_on`` 0.3 overrode the quality (6.3 mm).
+            (normal 1.6 N; at ``h`` between −0.33 and −0.37), each time for ≈ 0.1–0.9 s
+            while that finger held just before its next gait: its gaits had placed it at
+            ``h`` ≈ 0–0.2 and the object turning under it took ``h`` down by another
+            ≈ 0.35. Finger 0's pushed the object 5.1 mm off at 40.2 s. With the default
+            term a link touched it on 28 ticks of the 90 s (0.06 %, normal force ≤ 0.6 N,
+            at the start of one gait) and the run stayed within 2.2 mm with every solver.
+            Tried on the way (the term using the normal only while the tip touched):
+            weight 0.05 or 0.1 with ``clearance_on`` 0, 2.2–2.3 mm; 0.05 with 0.3, 2.1 mm
+            and no link contact; 0.2 with 0.3 overrode the quality (6.3 mm).
             The default ellipsoid leans in a little (``h`` ≥ −0.09; the term acts on 5 %
             of its LP ticks in 20 s), the default cylinder not at all. While it acts, the
             gait ends on the LP's own objective (``termination``), and ``qdot_rate`` stays
