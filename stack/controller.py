@@ -1034,10 +1034,8 @@ class DualStageController:
                         -obj, a, 0.0, np.full(3, g.qdot_min), np.full(3, g.qdot_max)))
                     rate = -best.objective if best.success else float("nan")
                     diag.qdot_achievable = rate
-                elif glp is not None and obj is not coef:
-                    rate = float(obj @ qdot_des)
-                else:
-                    rate = diag.qdot_rate
+                else:  # without an LP this tick, diag.qdot_rate (NaN): the gait does not end on it
+                    rate = float(obj @ qdot_des) if glp is not None else diag.qdot_rate
                 done = (elapsed >= g.min_duration - _SLACK and rate < g.delta) or elapsed >= g.max_duration - _SLACK
                 if done and c.in_contact[b]:
                     self._end_gait(obs.t, "end", diag, q, c)

@@ -233,7 +233,7 @@ class Clearance(NamedTuple):
         h: ``d·n`` [1]: ``d`` the distal link's unit axis from the fingertip centre toward
             the distal joint, ``n`` the outward surface normal at the contact. ``h < 0``: the
             link leans into the tangent plane (on this hand it lies on the object once
-            ``h ≈ −0.35``: the 20 % larger ellipsoid, ``bench/results/reproduction.md``).
+            ``h ≈ −0.35``: the 20 % larger ellipsoid, see ``GaitConfig.clearance_weight``).
         gradient: ``∂h/∂q`` of the finger's three joints with ``n`` held fixed, shape (3,)
             [1/rad]: ``ḋ = ω × d`` with ``ω = J_ω q̇``, so ``ḣ = q̇ᵀ J_ωᵀ (d × n)``.
     """
