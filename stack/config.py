@@ -284,6 +284,18 @@ class GaitConfig:
             With 0.6 it starts at 1.12 N·m and holds (7.61 rad, no start taken back).
         start_retry_after: How long a finger whose gait was not started may not start
             one [s].
+        abort_retry_after: Ours, not in the paper: how long a finger whose gait was
+            aborted (off track, a holder lost, a persistent LP failure) may not start one
+            [s]; another finger may. Longer than ``track_dwell`` so that the start after
+            an off-track abort is not the same one again. Measured (ellipsoid, mass error
+            25 %, 4 N downward push at 17 s, piqp): without it finger 1's gait started at
+            35 s with its holders (two opposite each other) at 1.15 N·m (passes
+            ``start_torque_fraction``), they squeezed 19-23 N into the effort limit within
+            80 ms, the object yawed 24 mrad and the gait was aborted off track; the same
+            start was made and aborted 8 more times, 0.57 s apart, to the end of the run
+            (6.24 rad in 40 s, wound 5.6 s). With 1 s finger 2 gaited next, then finger 1
+            started from a different posture and held (6.97 rad, wound 2.0 s, 2 aborts);
+            2 s: 6.69 rad, 4 s: 6.49 rad (the hand waits wound longer); 0: as without.
         track_position_error, track_orientation_error, track_velocity_error: Ours, not
             in the paper: gaits run only while the object tracks its trajectory. While
             vision puts it more than ``track_position_error`` [m] or
@@ -357,6 +369,7 @@ class GaitConfig:
     reacquire_return_time: float = spec_field(1.0, POSITIVE)
     start_torque_fraction: float = spec_field(0.6, Range(0.0, 1.0, hi_closed=True))
     start_retry_after: float = spec_field(0.2, NON_NEGATIVE)
+    abort_retry_after: float = spec_field(1.0, NON_NEGATIVE)
     track_position_error: float = spec_field(0.01, POSITIVE)
     track_orientation_error: float = spec_field(0.05, POSITIVE)
     track_velocity_error: float = spec_field(0.05, POSITIVE)

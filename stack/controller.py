@@ -22,6 +22,7 @@ Gait state machine (explicit, see :class:`Mode`)::
     GAIT(k) --the object off its trajectory (GaitConfig.track_*; ours)--> HOLD (aborted;
         no gait starts until it has been back on track for track_dwell, and the desired
         motion pauses while it is off: TaskConfig.pause_off_track)        [off_track_aborts]
+    (after any abort k may not start a gait for GaitConfig.abort_retry_after; ours)
     HOLD/GAIT --fewer than 3 fingers in contact--> LOST (all fingers press back)   [lost_episodes]
     LOST --≥ 3 in contact--> HOLD (re-grasped)                                      [regrasps]
 
@@ -928,7 +929,7 @@ class DualStageController:
                     and obs.t - self.hold_since >= cfg.quality.min_hold_time - _SLACK and not self.fallback_hold
                     and settled_on_track):
                 start, q_start = cand, gq.Q
-                if obs.t < self._no_start_until[cand]:  # its last gait was deferred: another finger
+                if obs.t < self._no_start_until[cand]:  # its last gait deferred or aborted: another finger
                     blocked = [k for k in range(4) if obs.t < self._no_start_until[k]]
                     start = quality.select_breaking_finger(q, self.q_min, self.q_max, c.points, cfg.quality.w1,
                                                            cfg.quality.w2, exclude=blocked, check=self._check)
@@ -1236,8 +1237,9 @@ class DualStageController:
                 pass
         self.gait_log.append({"finger": b, "start": self.gait_since, "end": t, "kind": kind,
                               "Q_start": self._gait_q_start, "Q_end": q_end})
-        if kind == "abort":
+        if kind == "abort":  # not the same start again at once (GaitConfig.abort_retry_after)
             self.counters["gait_aborts"] += 1
+            self._no_start_until[b] = t + self.config.gait.abort_retry_after
         self.mode = Mode.HOLD
         self.breaking = -1
         self.hold_since = t

@@ -1,6 +1,6 @@
 """The controller's state machine: the torque on the tick the approach hands over to HOLD,
 QualityConfig.min_hold_time (all four fingers), the timers on the tick grid, and a gait's
-start reported even when its LP fails at once."""
+start reported even when its LP fails at once, and GaitConfig.abort_retry_after."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from stack import quality
 from stack.config import ConfigError, ControllerConfig, config_from_dict
 from stack.controller import Mode
 from stack.messages import Tactile
@@ -111,3 +112,53 @@ def test_a_gait_whose_lp_fails_on_its_first_tick_reports_its_start():
     assert "start" in failed and "abort" in failed, events  # a gait started and was aborted in the window
     starts = sum(e == "start" for _, e in events)
     assert starts == ctrl.counters["gaits"], (events, ctrl.counters["gaits"])
+
+
+def _starts_with_failing_lp(monkeypatch, abort_retry_after: float) -> list[dict]:
+    """Gaits with the LP failing from 4.0 to 5.5 s (each aborted after two failed ticks)
+    and a breaking-finger choice that always prefers finger 1 unless it is excluded:
+    the gait log of a 6 s run."""
+    orig = quality.select_breaking_finger
+
+    def prefer_1(*args, exclude=(), **kwargs):
+        return 1 if 1 not in exclude else orig(*args, exclude=exclude, **kwargs)
+
+    monkeypatch.setattr(quality, "select_breaking_finger", prefer_1)
+    cfg = config_from_dict({"solver": "exact", "fault": {"lp_fail_abort_ticks": 2},
+                            "gait": {"abort_retry_after": abort_retry_after}})
+    loop = Loop(config=cfg)
+    ctrl = loop.ctrl
+    solve = ctrl.lp_solver.solve
+    failing = {"on": False}
+
+    def lp(problem):
+        sol = solve(problem)
+        return Solution(None, "max_iter", sol.solver) if failing["on"] else sol
+
+    ctrl.lp_solver.solve = lp  # instance attribute: this controller only
+    while loop.obs.t < 6.0:
+        failing["on"] = 4.0 <= loop.obs.t < 5.5
+        cmd, _ = ctrl.step(loop.obs)
+        loop.obs = loop.plant.step(cmd)
+    return ctrl.gait_log
+
+
+def test_an_aborted_finger_does_not_start_again_for_abort_retry_after(monkeypatch):
+    """GaitConfig.abort_retry_after: after its gait is aborted a finger may not start one
+    for that long (another finger gaits); with 0 the same start is made again and again."""
+    log = _starts_with_failing_lp(monkeypatch, 0.0)
+    aborted = [g for g in log if g["kind"] == "abort"]
+    assert len(aborted) >= 3 and {g["finger"] for g in aborted} == {1}, log
+
+    wait = 1.0
+    log = _starts_with_failing_lp(monkeypatch, wait)
+    aborted = [g for g in log if g["kind"] == "abort"]
+    assert len(aborted) >= 3 and len({g["finger"] for g in aborted}) >= 3, log
+    for a in aborted:
+        again = [g["start"] for g in log if g["finger"] == a["finger"] and g["start"] > a["end"]]
+        assert not again or min(again) >= a["end"] + wait - 1e-9, (a, log)
+
+
+def test_abort_retry_after_must_not_be_negative():
+    with pytest.raises(ConfigError, match="abort_retry_after"):
+        config_from_dict({"gait": {"abort_retry_after": -0.1}})
