@@ -91,23 +91,7 @@ def test_a_gait_whose_lp_fails_on_its_first_tick_reports_its_start():
     """lp_fail_abort_ticks = 1 aborts a gait on its first failed LP, but not on its start
     tick: every counted gait has its 'start' event, which the run's gait_count counts."""
     cfg = config_from_dict({"solver": "exact", "fault": {"lp_fail_abort_ticks": 1}})
-    loop = Loop(config=cfg)
-    events = []
-    ctrl = loop.ctrl
-    solve = ctrl.lp_solver.solve
-    failing = {"on": False}
-
-    def lp(problem):
-        sol = solve(problem)
-        return Solution(None, "max_iter", sol.solver) if failing["on"] else sol
-
-    ctrl.lp_solver.solve = lp  # instance attribute: this controller only
-    while loop.obs.t < 6.0:
-        failing["on"] = 4.0 <= loop.obs.t < 4.6
-        cmd, diag = ctrl.step(loop.obs)
-        if diag.gait_event:
-            events.append((loop.obs.t, diag.gait_event))
-        loop.obs = loop.plant.step(cmd)
+    ctrl, events = _run_with_failing_lp(cfg, 4.0, 4.6)
     failed = [e for t, e in events if 4.0 <= t < 4.6]
     assert "start" in failed and "abort" in failed, events  # a gait started and was aborted in the window
     starts = sum(e == "start" for _, e in events)
@@ -126,20 +110,7 @@ def _starts_with_failing_lp(monkeypatch, abort_retry_after: float) -> list[dict]
     monkeypatch.setattr(quality, "select_breaking_finger", prefer_1)
     cfg = config_from_dict({"solver": "exact", "fault": {"lp_fail_abort_ticks": 2},
                             "gait": {"abort_retry_after": abort_retry_after}})
-    loop = Loop(config=cfg)
-    ctrl = loop.ctrl
-    solve = ctrl.lp_solver.solve
-    failing = {"on": False}
-
-    def lp(problem):
-        sol = solve(problem)
-        return Solution(None, "max_iter", sol.solver) if failing["on"] else sol
-
-    ctrl.lp_solver.solve = lp  # instance attribute: this controller only
-    while loop.obs.t < 6.0:
-        failing["on"] = 4.0 <= loop.obs.t < 5.5
-        cmd, _ = ctrl.step(loop.obs)
-        loop.obs = loop.plant.step(cmd)
+    ctrl, _ = _run_with_failing_lp(cfg, 4.0, 5.5)
     return ctrl.gait_log
 
 
@@ -162,3 +133,26 @@ def test_an_aborted_finger_does_not_start_again_for_abort_retry_after(monkeypatc
 def test_abort_retry_after_must_not_be_negative():
     with pytest.raises(ConfigError, match="abort_retry_after"):
         config_from_dict({"gait": {"abort_retry_after": -0.1}})
+
+
+def _run_with_failing_lp(cfg: ControllerConfig, t0: float, t1: float, until: float = 6.0):
+    """A closed loop to ``until`` [s] whose gait LP reports ``max_iter`` from ``t0`` to
+    ``t1`` [s]: the controller and its gait events (t [s], event)."""
+    loop = Loop(config=cfg)
+    ctrl = loop.ctrl
+    solve = ctrl.lp_solver.solve
+    failing = {"on": False}
+
+    def lp(problem):
+        sol = solve(problem)
+        return Solution(None, "max_iter", sol.solver) if failing["on"] else sol
+
+    ctrl.lp_solver.solve = lp  # instance attribute: this controller only
+    events = []
+    while loop.obs.t < until:
+        failing["on"] = t0 <= loop.obs.t < t1
+        cmd, diag = ctrl.step(loop.obs)
+        if diag.gait_event:
+            events.append((loop.obs.t, diag.gait_event))
+        loop.obs = loop.plant.step(cmd)
+    return ctrl, events
