@@ -43,7 +43,9 @@ Faults:
 * **Diagnostics that cannot go on the wire.** The wire format allows NaN but not ±inf
   in the diagnostics; a valid but extreme observation (e.g. a joint angle of 1e155 rad:
   the manipulability Q overflows to −inf) is still answered, with those entries sent as
-  NaN (counted in ``diag_sanitised``). A command or telemetry message that still cannot
+  NaN. :meth:`stack.controller.Diagnostics.to_vector` already reports them so; the
+  service maps ±inf to NaN again without relying on that and counts the ticks where it
+  had to in ``diag_sanitised`` (0 with this package's controller). A command or telemetry message that still cannot
   be encoded (:class:`~stack.codec.CodecError`) is counted in ``encode_errors``; the
   command then goes out with all diagnostics NaN, the telemetry of that tick is skipped
   (torques that cannot be encoded, which the controller never returns, leave the tick
