@@ -470,6 +470,9 @@ class DualStageController:
         self.model = model or HandModel()
         self.lp_solver = make_lp_solver(self.config.solver)
         self.qp_solver = make_qp_solver(self.config.solver)
+        # GaitConfig.start_check_forces = "converged": the start check's own force QP solver
+        self._check_qp_solver = (make_qp_solver(self.config.solver)
+                                 if self.config.gait.start_check_forces == "converged" else None)
         g = self.config.impedance
         self.impedance = forces.ImpedanceController(
             forces.ImpedanceGains(K=np.array(g.K), B=np.array(g.B), I=np.array(g.I)),
@@ -510,6 +513,8 @@ class DualStageController:
         self.impedance.reset()
         self.lp_solver.reset()
         self.qp_solver.reset()
+        if self._check_qp_solver is not None:
+            self._check_qp_solver.reset()
         #: Event counters (numeric values only; see the module doc for the fault ones).
         #: ``lost_ticks`` and ``fallback_hold_ticks`` count ticks, ``last_lost_s`` is the
         #: duration of the last LOST episode that ended in a re-grasp [s].
@@ -1060,7 +1065,8 @@ class DualStageController:
                 W_hold = self._holders_wrench(c, self.breaking, qdot[self.breaking], W_des)
         fqp, sol = self._solve_forces(c, active, W_hold, diag)
         if diag.gait_event == "start" and (sol is None or not sol.success
-                                           or self._holders_overloaded(kin, c, fqp.forces(sol.x))):
+                                           or self._holders_overloaded(kin, c, fqp.forces(sol.x))
+                                           or self._converged_overloaded(kin, c, active, W_hold)):
             # the holders would be overloaded, or their forces are unknown (QP not solved):
             # the start is taken back and the tick solved again with four holders. Only that
             # solve counts (QP failures, FaultConfig.qp_fail_hold_ticks): one per tick
@@ -1164,6 +1170,20 @@ class DualStageController:
             if (np.abs(c.jacobians[k].T @ f_star[sl] + kin.gravity[sl]) > limit[sl]).any():
                 return True
         return False
+
+    def _converged_overloaded(self, kin: HandKinematics, c: _Contacts, active: np.ndarray,
+                              W_hold: np.ndarray) -> bool:
+        """``gait.start_check_forces = "converged"``: whether the holders' forces that the
+        force QP converges to (eq. 12 without its α2 term) overload them as in
+        :meth:`_holders_overloaded`; ``False`` with ``"first_tick"`` or when that QP is
+        not solved (the start tick's own QP decided then)."""
+        if self._check_qp_solver is None:
+            return False
+        f = self.config.force
+        fqp = forces.build_force_qp(c.points, c.normals, self._obs_v[_OBS_SLICES["object_pos"]], active, W_hold,
+                                    self.f_prev, f.mu, (f.alpha1, 0.0, f.alpha3), f.f_min, check=self._check)
+        sol = self._check_qp_solver.solve(fqp.qp)
+        return sol.success and self._holders_overloaded(kin, c, fqp.forces(sol.x))
 
     def _defer_gait(self, t: float, diag: Diagnostics) -> None:
         """Take back this tick's gait start (the holders would be overloaded): HOLD, and

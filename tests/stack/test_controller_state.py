@@ -156,3 +156,39 @@ def _run_with_failing_lp(cfg: ControllerConfig, t0: float, t1: float, until: flo
             events.append((loop.obs.t, diag.gait_event))
         loop.obs = loop.plant.step(cmd)
     return ctrl, events
+
+
+def test_the_converged_start_check_solves_on_start_ticks_only_and_leaves_the_run_as_it_was():
+    """GaitConfig.start_check_forces = "converged" solves its force QP (eq. 12 without
+    α2) with a solver object of its own, once per gait start: where it takes back no
+    start (the nominal cylinder, 6 s), every command is the same bit for bit as with
+    "first_tick" (the controller's warm-started solver sees the same sequence)."""
+    loops = {}
+    calls = []
+    for mode in ("first_tick", "converged"):
+        cfg = config_from_dict({"solver": "piqp", "gait": {"start_check_forces": mode}})
+        loop = Loop(config=cfg)
+        if mode == "converged":
+            check = loop.ctrl._check_qp_solver
+            assert check is not None and check is not loop.ctrl.qp_solver
+            solve = check.solve
+
+            def counted(problem, solve=solve, loop=loop):
+                calls.append(loop.obs.t)
+                return solve(problem)
+
+            check.solve = counted
+        else:
+            assert loop.ctrl._check_qp_solver is None
+        loop.run(6.0)
+        loops[mode] = loop
+    a, b = loops["first_tick"], loops["converged"]
+    starts = [t for t, e in b.events if e == "start"]
+    assert len(starts) >= 1 and b.ctrl.counters["gait_deferrals"] == 0
+    assert calls == starts
+    np.testing.assert_array_equal(np.array(a.taus), np.array(b.taus))
+
+
+def test_start_check_forces_must_be_a_known_choice():
+    with pytest.raises(ConfigError, match="start_check_forces"):
+        config_from_dict({"gait": {"start_check_forces": "fixed"}})

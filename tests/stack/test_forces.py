@@ -499,3 +499,31 @@ def test_joint_torques():
         np.testing.assert_allclose(F.joint_torques(J, f, N), Jh.T @ f + N, atol=TOL_EXACT)
     with pytest.raises(ValueError, match="gravity_torque"):
         F.joint_torques(J, f, np.zeros(11))
+
+
+def test_force_qp_iterated_on_its_own_solution_converges_to_the_qp_without_alpha2():
+    """GaitConfig.start_check_forces = "converged": eq. (12) re-solved with f_prev = its
+    last solution (the controller from tick to tick, same contacts and wrench) converges
+    to eq. (12) without its α2‖f − f_prev‖² term, from any start: the fixed point the
+    start check judges. Random three-finger grasps (seeded), from the four-finger
+    squeeze of before the gait."""
+    r = rng(40)
+    alpha = F.PAPER_ALPHA
+    for trial in range(10):
+        p, n, p_o = cylinder_grasp()
+        n = n + 0.15 * r.normal(size=(4, 3))
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        p = p_o + RADIUS * n
+        active = np.ones(4, bool)
+        active[r.integers(4)] = False
+        W = W_LIFT + np.concatenate((0.5 * r.normal(size=3), 0.01 * r.normal(size=3)))
+        f_prev = (-3.0 * n).reshape(12)  # the grasp's squeeze before the gait
+        target = F.build_force_qp(p, n, p_o, active, W, f_prev, MU, alpha=(alpha[0], 0.0, alpha[2]))
+        f_fix = target.forces(solve_nnls(target))
+        f = f_prev
+        for _ in range(200):
+            fq = F.build_force_qp(p, n, p_o, active, W, f, MU, alpha=alpha)
+            f = fq.forces(solve_nnls(fq))
+        np.testing.assert_allclose(f, f_fix, rtol=0, atol=1e-6, err_msg=f"trial {trial}")
+        first = F.build_force_qp(p, n, p_o, active, W, f_prev, MU, alpha=alpha)
+        assert np.abs(first.forces(solve_nnls(first)) - f_fix).max() > 1e-3  # the start tick differs
