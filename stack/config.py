@@ -296,8 +296,8 @@ class GaitConfig:
             mass error 25 % and a 4 N downward push at 17 s (piqp), finger 1's start at
             34.93 s needed 1.15 N·m on its start tick (passed the 1.2 N·m limit) and 1.40
             N·m converged; the holders went to 19 N within 20 ms and to the 2 N·m limit
-            within 70 ms. The other 31 starts of that run: 0.2–1.0 N·m on the start tick,
-            at most 0.1 N·m more converged.
+            within 70 ms. The run's other starts up to then: 0.2–1.0 N·m on their start
+            tick, at most 0.13 N·m more converged.
         abort_retry_after: Ours, not in the paper: how long a finger whose gait was
             aborted (off track, a holder lost, a persistent LP failure) may not start one
             [s]; another finger may. Longer than ``track_dwell`` so that the start after
