@@ -45,8 +45,8 @@ Faults:
   the manipulability Q overflows to −inf) is still answered, with those entries sent as
   NaN. :meth:`stack.controller.Diagnostics.to_vector` already reports them so; the
   service maps ±inf to NaN again without relying on that and counts the ticks where it
-  had to in ``diag_sanitised`` (0 with this package's controller). A command or telemetry message that still cannot
-  be encoded (:class:`~stack.codec.CodecError`) is counted in ``encode_errors``; the
+  had to in ``diag_sanitised`` (0 with this package's controller). A command or
+  telemetry message that still cannot be encoded (:class:`~stack.codec.CodecError`) is counted in ``encode_errors``; the
   command then goes out with all diagnostics NaN, the telemetry of that tick is skipped
   (torques that cannot be encoded, which the controller never returns, leave the tick
   unanswered). Each is logged naming the observation (epoch, tick) that caused it, the

@@ -15,8 +15,8 @@ Gait state machine (explicit, see :class:`Mode`)::
         desired motion then waits for the gaits), gaits on, all 4 in contact for ≥
         min_hold_time--> GAIT(k)                                                  [wound_s]
     GAIT(k), its first tick --the holders' force QP needs a joint torque > start_torque_fraction
-        of its effort limit--> HOLD (not started, k may not start one for start_retry_after;
-        ours, see GaitConfig)                                                    [gait_deferrals]
+        of its effort limit (or the forces it converges to: GaitConfig.start_check_forces)--> HOLD
+        (not started, k may not start one for start_retry_after; ours, see GaitConfig)   [gait_deferrals]
     GAIT(k) --Q̇* < δ after min_duration, or max_duration, and k in contact--> HOLD
     GAIT(k) --a holding finger loses contact--> HOLD (gait aborted, k presses back)
     GAIT(k) --the object off its trajectory (GaitConfig.track_*; ours)--> HOLD (aborted;
@@ -1113,8 +1113,7 @@ class DualStageController:
         ``diag.qp_status``, counts nothing (:meth:`_apply_forces` does)."""
         f = self.config.force
         try:
-            fqp = forces.build_force_qp(c.points, c.normals, self._obs_v[_OBS_SLICES["object_pos"]], active, W_des, self.f_prev,
-                                        f.mu, (f.alpha1, f.alpha2, f.alpha3), f.f_min, check=self._check)
+            fqp = self._build_force_qp(c, active, W_des, (f.alpha1, f.alpha2, f.alpha3))
         except ValueError as exc:  # non-finite data: QP not solvable
             diag.qp_status = "invalid"
             self.last_fault = f"force QP: {exc}"
@@ -1122,6 +1121,14 @@ class DualStageController:
         sol = self.qp_solver.solve(fqp.qp)
         diag.qp_status = sol.status
         return fqp, sol
+
+    def _build_force_qp(self, c: _Contacts, active: np.ndarray, W_des: np.ndarray,
+                        alpha: tuple[float, float, float]) -> forces.ForceQP:
+        """The force QP (eq. 12) of this tick's contacts for the fingers ``active``, the
+        wrench ``W_des`` and the weights ``alpha`` (ValueError on data it cannot take)."""
+        f = self.config.force
+        return forces.build_force_qp(c.points, c.normals, self._obs_v[_OBS_SLICES["object_pos"]], active, W_des,
+                                     self.f_prev, f.mu, alpha, f.f_min, check=self._check)
 
     def _apply_forces(self, obs: Observation, c: _Contacts, active: np.ndarray, fqp: forces.ForceQP | None,
                       sol: Solution | None, diag: Diagnostics) -> np.ndarray:
@@ -1180,8 +1187,7 @@ class DualStageController:
         if self._check_qp_solver is None:
             return False
         f = self.config.force
-        fqp = forces.build_force_qp(c.points, c.normals, self._obs_v[_OBS_SLICES["object_pos"]], active, W_hold,
-                                    self.f_prev, f.mu, (f.alpha1, 0.0, f.alpha3), f.f_min, check=self._check)
+        fqp = self._build_force_qp(c, active, W_hold, (f.alpha1, 0.0, f.alpha3))
         sol = self._check_qp_solver.solve(fqp.qp)
         return sol.success and self._holders_overloaded(kin, c, fqp.forces(sol.x))
 

@@ -1,6 +1,7 @@
 """The controller's state machine: the torque on the tick the approach hands over to HOLD,
 QualityConfig.min_hold_time (all four fingers), the timers on the tick grid, and a gait's
-start reported even when its LP fails at once, and GaitConfig.abort_retry_after."""
+start reported even when its LP fails at once, GaitConfig.abort_retry_after and
+GaitConfig.start_check_forces."""
 
 from __future__ import annotations
 
