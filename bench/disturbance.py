@@ -5,6 +5,8 @@ r"""Push map (paper Fig. 9, widened): how hard and when the object can be pushed
     .venv/bin/python -m bench.disturbance --render-only      # rewrite the Markdown from the JSON
     .venv/bin/python -m bench.disturbance --directions x+ x- y+ y- z+ z- --forces 2 4 --at 17 \
         --variants default stiff --out bench/results/disturbance_directions.md   # push directions (≈ 7 min)
+    .venv/bin/python -m bench.disturbance --variants default stiff \
+        --config bench/configs/converged_start_check.toml --out /tmp/d.md      # under a configuration
 
 Every cell is one :func:`stack.experiment.run_experiment` (lockstep, one process) of the
 default task with the controller's mass belief off by ``--mass-error`` (0.25, as in the
@@ -28,6 +30,8 @@ sliding finger's push and drag are left to the impedance error, as the paper's e
 more than the whole effort limit); and, on request, ``stiff``: the
 translational gains of eq. (11) 4× the paper's (K = 200 N/m, B = 10 N·s/m, I = 200
 N/(m·s); the paper's K = 50 N/m lets a 4 N push move the object by 50-80 mm).
+``--config FILE`` (a controller TOML, as ``fingergait run --config``) is under every cell,
+the variants' overrides on top of it.
 
 Cells run ``--jobs`` at a time in separate processes (default 2 = the cores here). Writes
 ``bench/results/disturbance.{md,json}`` (``--out``).
@@ -43,7 +47,7 @@ import sys
 import time
 from pathlib import Path
 
-from bench.reproduce import fmt, machine_line, machine_meta, read_results
+from bench.reproduce import base_config, fmt, machine_line, machine_meta, read_results
 from bench.run import require_number
 from stack.config import config_from_dict
 from stack.experiment import (RECOVERED_HOLD_S, RECOVERED_ORIENTATION_RAD, RECOVERED_POSITION_M, ExperimentSpec,
@@ -81,9 +85,9 @@ def cell_name(obj: str, force: float, at: float, variant: str, direction: str = 
 
 def run_cell(args: tuple) -> tuple[str, dict]:
     """One cell: ``(object, force [N], start [s], direction name, variant, duration [s],
-    push duration [s], mass error)`` → (name, summary with ``wall_s``)."""
-    obj, force, at, direction, variant, duration, push_duration, mass_error = args
-    spec = ExperimentSpec(duration=duration, controller=config_from_dict(VARIANTS[variant]),
+    push duration [s], mass error, base config or None)`` → (name, summary with ``wall_s``)."""
+    obj, force, at, direction, variant, duration, push_duration, mass_error, base = args
+    spec = ExperimentSpec(duration=duration, controller=config_from_dict(VARIANTS[variant], base=base),
                           object=ObjectSpec(shape=obj), mass_error=mass_error, disturbance_n=force,
                           disturbance_direction=DIRECTIONS[direction],
                           disturbance_at=at, disturbance_duration=push_duration)
@@ -123,7 +127,9 @@ def render(meta: dict, results: dict) -> str:
             "rotation [rad] | gaits | gait aborts | gait deferrals | off track [s] | wound [s] |")
     lines = [
         f"# Push map ({meta['duration']:.0f} s runs, mass error {meta['mass_error']:.0%})", "",
-        f"{machine_line(meta)} Command: `{meta.get('command', '.venv/bin/python -m bench.disturbance')}` (module doc: what a cell is).",
+        f"{machine_line(meta)} Command: `{meta.get('command', '.venv/bin/python -m bench.disturbance')}` (module doc: what a cell is)."
+        + (f" Controller configuration under every cell: `{meta['config']}` ({meta['config_overrides']})."
+           if meta.get("config") else ""),
         f"Each cell: the default task (0.5 kg, rotation 0.2 rad/s with gaits), the controller believing the mass "
         f"{meta['mass_error']:.0%} off, a push of F along world "
         f"{', '.join(direction_label(DIRECTIONS[d]) for d in meta.get('directions', ['x+']))} (z up) "
@@ -186,6 +192,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration", type=float, default=40.0, help="simulated time per cell [s]")
     p.add_argument("--variants", nargs="+", default=list(DEFAULT_VARIANTS), choices=list(VARIANTS),
                    help="controller variants to run every cell with (module doc)")
+    p.add_argument("--config", type=Path, metavar="FILE",
+                   help="controller configuration TOML under every cell, the variants' overrides on top")
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--out", type=Path, default=RESULTS / "disturbance.md")
     p.add_argument("--render-only", action="store_true", help="rewrite OUT from the JSON next to it")
@@ -206,9 +214,10 @@ def main(argv: list[str] | None = None) -> int:
         late = [t for t in a.at if t + a.push_duration >= a.duration]
         if late:
             p.error(f"pushes at {late} s do not end before the run does ({a.duration:g} s)")
+        base, overrides = base_config(p, a.config, "cells", solver_option=False)
         variants = list(dict.fromkeys(a.variants))
         directions = list(dict.fromkeys(a.directions))
-        cells = [(o, f, t, d, v, a.duration, a.push_duration, a.mass_error)
+        cells = [(o, f, t, d, v, a.duration, a.push_duration, a.mass_error, base)
                  for v in variants for o in a.objects for d in directions for f in a.forces for t in a.at]
         with mp.Pool(min(a.jobs, len(cells))) as pool:
             done = pool.map(run_cell, cells)
@@ -218,6 +227,8 @@ def main(argv: list[str] | None = None) -> int:
                 "command": " ".join([".venv/bin/python -m bench.disturbance",
                                      *(argv if argv is not None else sys.argv[1:])]),
                 **machine_meta()}
+        if a.config is not None:
+            meta["config"], meta["config_overrides"] = str(a.config), overrides
         a.out.parent.mkdir(parents=True, exist_ok=True)
         out_json.write_text(json.dumps({"_meta": meta, **data}, indent=1, default=float) + "\n")
     text = render(meta, data)

@@ -99,11 +99,12 @@ def config_overrides(config: ControllerConfig) -> dict:
     return diff(ours, default)
 
 
-def base_config(p: argparse.ArgumentParser, path: Path | None, what: str) -> tuple[ControllerConfig | None, dict]:
+def base_config(p: argparse.ArgumentParser, path: Path | None, what: str,
+                solver_option: bool = True) -> tuple[ControllerConfig | None, dict]:
     """The ``--config FILE`` under every run of a benchmark and what it changes
     (:func:`config_overrides`); ``(None, {})`` without one. A file that cannot be read
-    or that sets the solver (the runs' solvers are ``--solvers``) is a usage error
-    naming it (``what``: "rows", "cells")."""
+    is a usage error naming it (``what``: "rows", "cells"); so is one that sets the solver
+    where the benchmark has a ``--solvers`` option (``solver_option``)."""
     if path is None:
         return None, {}
     try:
@@ -111,7 +112,7 @@ def base_config(p: argparse.ArgumentParser, path: Path | None, what: str) -> tup
     except (OSError, ConfigError) as exc:
         p.error(f"--config {path}: {exc}")
     overrides = config_overrides(base)
-    if "solver" in overrides:
+    if solver_option and "solver" in overrides:
         p.error(f"--config {path} sets the solver; the {what}' solvers are --solvers")
     return base, overrides
 

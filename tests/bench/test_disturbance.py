@@ -14,11 +14,13 @@ from stack.config import config_from_dict
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
     """One short cell in the default variant and without the start check: a 2 N push
-    during the rotation ramp."""
+    during the rotation ramp, under a ``--config`` that picks the solver."""
     out = tmp_path_factory.mktemp("dist") / "d.md"
+    cfg = out.parent / "exact.toml"
+    cfg.write_text('solver = "exact"\n')
     code = dist.main(["--objects", "cylinder", "--forces", "2", "--at", "2.0", "--push-duration", "0.3",
                       "--duration", "3.0", "--jobs", "2", "--variants", "default", "no start check",
-                      "--out", str(out)])
+                      "--config", str(cfg), "--out", str(out)])
     assert code == 0
     return out, json.loads(out.with_suffix(".json").read_text())
 
@@ -35,6 +37,7 @@ def test_cells_are_the_runs_their_names_say(tiny):
                              "variant": variant}
         assert s["disturbance_direction"] == [1.0, 0.0, 0.0]
         assert s["disturbance_n"] == 2.0 and s["mass_error"] == 0.25 and s["duration_s"] == 3.0
+        assert s["solver"] == "exact"  # --config is under every variant (the default solver is piqp)
         assert s["push"]["push_s"] == [2.0, 2.3]
         # the push moved the object: more than the 5 mm it is held to without one
         assert s["push"]["max_position_error_m"] > 0.005
@@ -50,6 +53,8 @@ def test_report_shows_the_summaries(tiny):
     assert f"| {s['push']['max_position_error_m'] * 1e3:.1f} |" in text
     assert text.count("Held ") == 2  # one tally per table
     assert f"Command: `{meta['command']}`" in text
+    assert meta["config_overrides"] == {"solver": "exact"}
+    assert f"Controller configuration under every cell: `{meta['config']}` ({{'solver': 'exact'}})." in text
     # --render-only rewrites the same text from the JSON
     out.write_text("")
     assert dist.main(["--render-only", "--out", str(out)]) == 0
@@ -79,6 +84,17 @@ def test_bad_arguments_are_refused(argv, message, capsys, tmp_path):
         dist.main(argv + ["--out", str(tmp_path / "d.md")])
     assert exc.value.code == 2
     assert message in capsys.readouterr().err
+    assert not (tmp_path / "d.json").exists()
+
+
+def test_unreadable_config_is_refused(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[gait]\nstart_check_forces = \"sometimes\"\n")
+    for path in (tmp_path / "missing.toml", bad):
+        with pytest.raises(SystemExit) as exc:
+            dist.main(["--config", str(path), "--out", str(tmp_path / "d.md")])
+        assert exc.value.code == 2
+        assert f"--config {path}" in capsys.readouterr().err
     assert not (tmp_path / "d.json").exists()
 
 

@@ -380,7 +380,10 @@ def test_frozen_plant_controller_idles_then_joins_the_resumed_run(spawn, tmp_pat
     joined = int(re.search(r"joined run 0 at tick (\d+)", line).group(1))
     print(f"\nSIGSTOP plant: controller CPU while it waited {cpu * 100:.2f} %; {line.strip()}; "
           f"plant overruns {summary['transport']['overruns']}, slip {summary['transport']['slip_ms']:.0f} ms")
-    assert cpu < 0.10 and joined > a["tick"]
+    # The run resumed, not restarted: the controller joins at the tick the plant was frozen
+    # at or later. Equal is possible: the plant may not have stepped between the probe's
+    # info reply and the SIGSTOP (seen once: 1005 and 1005).
+    assert cpu < 0.10 and joined >= a["tick"]
     assert summary["completed"] and summary["dropped"] is False and len(series["t"]) == 2500
     assert summary["transport"]["overruns"] >= 1  # the schedule was re-anchored after the freeze
     assert np.isfinite(series["tau"]).all()
