@@ -6,7 +6,7 @@ r"""Push map (paper Fig. 9, widened): how hard and when the object can be pushed
     .venv/bin/python -m bench.disturbance --directions x+ x- y+ y- z+ z- --forces 2 4 --at 17 \
         --variants default stiff --out bench/results/disturbance_directions.md   # push directions (≈ 7 min)
     .venv/bin/python -m bench.disturbance --variants default stiff \
-        --config bench/configs/converged_start_check.toml --out /tmp/d.md      # under a configuration
+        --config bench/configs/first_tick_start_check.toml --out /tmp/d.md     # under a configuration
 
 Every cell is one :func:`stack.experiment.run_experiment` (lockstep, one process) of the
 default task with the controller's mass belief off by ``--mass-error`` (0.25, as in the

@@ -285,19 +285,25 @@ class GaitConfig:
         start_retry_after: How long a finger whose gait was not started may not start
             one [s].
         start_check_forces: Which holders' forces the start check of
-            ``start_torque_fraction`` judges. ``"first_tick"`` (default): the force QP of
-            the start tick (eq. 12) as the controller applies it. ``"converged"`` (ours):
-            the forces that QP converges to over the next ticks with the same contacts and
-            wrench, i.e. eq. 12 without its ``α2‖f − f_prev‖²`` term (whose fixed point it
-            is), solved on the start tick by a second solver object of the same backend
-            (the controller's own stays on its warm-start sequence). The α2 term moves the
+            ``start_torque_fraction`` judges. ``"first_tick"``: the force QP of the start
+            tick (eq. 12) as the controller applies it. ``"converged"`` (default, ours):
+            that QP and also the forces it converges to over the next ticks with the same
+            contacts and wrench, i.e. eq. 12 without its ``α2‖f − f_prev‖²`` term (whose
+            fixed point it is), solved on the start tick by a second solver object of the
+            same backend (the controller's own stays on its warm-start sequence); either
+            one over the limit takes the start back. The α2 term moves the
             holders' squeeze only part of the way per tick, so the start tick's forces
             understate what the three holders will need: measured on the ellipsoid with
             mass error 25 % and a 4 N downward push at 17 s (piqp), finger 1's start at
             34.93 s needed 1.15 N·m on its start tick (passed the 1.2 N·m limit) and 1.40
             N·m converged; the holders went to 19 N within 20 ms and to the 2 N·m limit
             within 70 ms. The run's other starts up to then: 0.2–1.0 N·m on their start
-            tick, at most 0.13 N·m more converged.
+            tick, at most 0.13 N·m more converged. With ``"converged"`` that start is
+            taken back (7.10 rad in 40 s instead of 6.97, no excursion); of the 72 push-map
+            cells 69 are the same to the last digit and 3 ablation cells better, and the
+            reproduction and corners (piqp, exact) are the same to the last digit
+            (``bench/results/FINDINGS.md``; ``bench/configs/first_tick_start_check.toml``
+            restores the old rule).
         abort_retry_after: Ours, not in the paper: how long a finger whose gait was
             aborted (off track, a holder lost, a persistent LP failure) may not start one
             [s]; another finger may. Longer than ``track_dwell`` so that the start after
@@ -383,7 +389,7 @@ class GaitConfig:
     reacquire_return_time: float = spec_field(1.0, POSITIVE)
     start_torque_fraction: float = spec_field(0.6, Range(0.0, 1.0, hi_closed=True))
     start_retry_after: float = spec_field(0.2, NON_NEGATIVE)
-    start_check_forces: str = spec_field("first_tick", ("first_tick", "converged"))
+    start_check_forces: str = spec_field("converged", ("first_tick", "converged"))
     abort_retry_after: float = spec_field(1.0, NON_NEGATIVE)
     track_position_error: float = spec_field(0.01, POSITIVE)
     track_orientation_error: float = spec_field(0.05, POSITIVE)
