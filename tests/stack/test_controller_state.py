@@ -12,7 +12,7 @@ import pytest
 
 from stack import quality
 from stack.config import ConfigError, ControllerConfig, config_from_dict
-from stack.controller import Mode
+from stack.controller import FAULT_BITS, Mode
 from stack.messages import Tactile
 from stack.solvers.problems import Solution
 from tests.stack.test_faults import Loop
@@ -188,6 +188,38 @@ def test_the_converged_start_check_solves_on_start_ticks_only_and_leaves_the_run
     assert len(starts) >= 1 and b.ctrl.counters["gait_deferrals"] == 0
     assert calls == starts
     np.testing.assert_array_equal(np.array(a.taus), np.array(b.taus))
+
+
+def test_a_start_whose_converged_forces_overload_the_holders_is_taken_back():
+    """The converged check decides: with every converged force set judged overloaded (and
+    every start tick's passing, as it does on the nominal cylinder), no gait starts in 6 s
+    and each start is taken back on the tick its check ran (fault bit ``gait_deferred``)."""
+    cfg = config_from_dict({"solver": "piqp", "gait": {"start_check_forces": "converged"}})
+    loop = Loop(config=cfg)
+    ctrl = loop.ctrl
+    checked, judged = [], []
+    solve, overloaded = ctrl._check_qp_solver.solve, ctrl._holders_overloaded
+
+    def counted(problem):
+        checked.append(loop.obs.t)
+        return solve(problem)
+
+    def judge(kin, c, forces):
+        converged = len(checked) > len(judged)  # the call right after a check solve
+        if converged:
+            judged.append(loop.obs.t)
+        return converged or overloaded(kin, c, forces)
+
+    ctrl._check_qp_solver.solve, ctrl._holders_overloaded = counted, judge
+    deferred = []
+    loop.run(6.0)
+    for t, _mode, _z, faults, *_ in loop.rows:
+        if faults & FAULT_BITS["gait_deferred"]:
+            deferred.append(t)
+    assert len(checked) >= 2 and judged == checked and deferred == checked
+    assert ctrl.counters["gaits"] == 0 and ctrl.counters["gait_deferrals"] == len(checked)
+    assert not [e for _, e in loop.events if e == "start"]
+    assert min(np.diff(checked)) > 0  # one check per tick at most
 
 
 def test_start_check_forces_must_be_a_known_choice():
