@@ -260,7 +260,8 @@ class GaitConfig:
             ``reacquire_speed`` a tip that follows moves 1 mm in 50 ms.
         reacquire_return_gain, reacquire_return_time: The stuck finger's joint-space
             return: q̇_des = gain · (q_touch + Δq_in − q) [1/s], clipped into (8b), with
-            Δq_in = J⁺(−reacquire_depth·n) (first order, the present Jacobian and the last
+            Δq_in = J_dls(−reacquire_depth·n) (damped least squares Jᵀ(JJᵀ + 1e-6 I)⁻¹:
+            first order, the present Jacobian and the last
             contact's normal n: the touching posture pressed in), tracked by
             eq. (9)'s velocity term without its force term (it would press the tip, and the
             link lying on the object, along the old normal), for at most
@@ -340,7 +341,7 @@ class GaitConfig:
             leans into it (:func:`stack.planner.clearance_coefficients`: while
             ``h = d·n < clearance_on`` [1], ``d`` the link's axis from the fingertip toward
             the distal joint, ``n`` the sensed normal (the last one while the tip is off
-            the surface); weight [1/rad per unit of ``h``], against eq. 7's ``c`` whose norm
+            the surface); weight [1] (it scales the gradient of ``h``, [1/rad]), against eq. 7's ``c`` whose norm
             is ≈ 0.012 1/rad in gaits; 0: the paper's objective). The tactile sensors are
             in the fingertips only, so a distal link lying on the object is a contact the
             controller cannot see. Measured (20 % larger ellipsoid, 90 s, piqp): without
@@ -477,7 +478,8 @@ class ImpedanceConfig:
         I: Integral gain [N/(m·s), N·m/(rad·s)].
         integral_limit: Anti-windup bound on ∫e per axis [m·s, rad·s] (ours).
         mass_estimate: The controller's belief of the object mass [kg] (used for the
-            gravity feed-forward of eq. 12b).
+            gravity feed-forward of eq. 12b and the feed-forward m̂·a_des of the desired
+            acceleration, ``stack.forces.ImpedanceController.desired_wrench``).
     """
 
     K: tuple[float, ...] = spec_field((50.0, 50.0, 50.0, 10.0, 10.0, 2.5), NON_NEGATIVE, length=6)

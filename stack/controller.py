@@ -42,7 +42,8 @@ Faults (issue #8). Each is handled by the fallback below and counted in
 non-finite torque.
 
 - LP (eq. 8) not solved (any status but ``"solved"``, or invalid data refused by the LP
-  builder): the previous q̇_des clipped into this tick's box [lp_fail]. After
+  builder): the previous q̇_des clipped into this tick's box (into (8b) alone when the
+  builder refused the data); the gait does not end on such a tick's rate [lp_fail]. After
   ``fault.lp_fail_abort_ticks`` consecutive failures the gait is aborted
   (GAIT → HOLD, the breaking finger presses back) [lp_fail_aborts, gait_aborts].
 - QP (eq. 12) not solved: the previous forces f_prev of the fingers still active
@@ -52,7 +53,8 @@ non-finite torque.
       HOLD/GAIT/LOST --qp_fail_hold_ticks consecutive QP failures--> FALLBACK HOLD
           (a running gait is aborted, no gait starts; the forces come from eq. 12
            without the friction pyramids, in closed form (:func:`_wrench_forces`):
-           a squeeze along −n at the mean normal force of the last solved QP plus
+           a squeeze along −n at the mean normal force of the last solved QP, at
+           least ForceConfig.f_min, plus
            the least-norm correction to the impedance wrench W_des of eq. 11; the
            QP is still tried every tick)
       FALLBACK HOLD --a QP solved--> normal operation
@@ -205,7 +207,9 @@ class Diagnostics:
         mode: :class:`Mode` value.
         breaking: Index of the breaking finger, −1 if none.
         Q, Q_o, Q_h: Grasp quality (eq. 3) and its terms for the current/candidate free finger.
-        qdot_rate: LP optimum Q̇* = cᵀq̇_des of the gait LP (eq. 8) [1/s], NaN outside gaits.
+        qdot_rate: Q̇ = cᵀq̇_des of eq. (7) for this tick's q̇_des [1/s]: the LP optimum
+            (eq. 8) when it solved, the clipped previous command when it did not (NaN when
+            no LP was built); NaN outside gaits. ``c`` without the clearance term.
         qdot_des: Planned joint velocity of the breaking finger (3,) [rad/s], NaN outside gaits.
         qdot_achievable: Best Q̇ over (8b)+(8c) without (8d) [1/s], NaN outside gaits.
         lp_status, qp_status: Solver status strings ("" when not solved this tick).
@@ -315,7 +319,8 @@ class _Contacts:
 def _wrench_forces(fqp: forces.ForceQP, normals: np.ndarray, active: np.ndarray, squeeze: float,
                    alpha1: float, alpha3: float) -> np.ndarray:
     """Contact forces (12,) [N] of the FALLBACK HOLD: eq. (12) without the friction
-    pyramids (12d-e) and without the ‖f − f_prev‖² term, in closed form (no iterations):
+    pyramids (12d-e) and without the ‖f − f_prev‖² term, and with α1 on ``‖f − f0‖²``
+    instead of ``‖f‖²``, in closed form (no iterations):
     ``f = f0 + Δ``, ``Δ = argmin α1‖Δ‖² + α3‖W_des − G(f0 + Δ)‖²``, with the squeeze
     ``f0_k = −squeeze·n_k`` on the active contacts. The impedance feedback of eq. (11)
     stays in the loop through ``W_des``; the cone is not enforced (the squeeze keeps
@@ -668,7 +673,7 @@ class DualStageController:
                 tau: np.ndarray, diag: Diagnostics) -> np.ndarray | None:
         """The joint-space return of a stuck re-acquiring finger ``b`` (GaitConfig
         ``reacquire_stall``, ``reacquire_return_*``): q̇_des = gain·(q_touch + Δq_in − q)
-        clipped into (8b), with Δq_in = J⁺(−reacquire_depth·n) (the touching posture,
+        clipped into (8b), with Δq_in = :func:`_dls` (−reacquire_depth·n) (the touching posture,
         pressed ``reacquire_depth`` further in along the last normal n), eq. (9)'s velocity
         term without its force term; adds the torque to ``tau`` and returns q̇_des (3,)
         [rad/s]. ``None`` once that posture is reached (every joint within
@@ -771,7 +776,7 @@ class DualStageController:
         self._obs_v = _observation_vector(obs)
         if self._obs_v is None:
             self.counters["nonfinite_obs"] += 1
-            return self._safe_output(obs, t_start, FAULT_BITS["nonfinite_obs"])
+            return self._safe_output(obs, t_start, c_start, FAULT_BITS["nonfinite_obs"])
         diag = Diagnostics()
         try:
             tau = self._step(obs, diag, t_start)
@@ -781,7 +786,7 @@ class DualStageController:
             if self.counters["math_faults"] in (1, 10, 100) or self.counters["math_faults"] % 1000 == 0:
                 log.warning("math fault #%d at t = %.3f s (last command held): %s",
                             self.counters["math_faults"], obs.t, self.last_fault)
-            return self._safe_output(obs, t_start, FAULT_BITS["math_fault"])
+            return self._safe_output(obs, t_start, c_start, FAULT_BITS["math_fault"])
         if not np.abs(tau).max() <= self._effort_bound:  # False for NaN too: one reduction
             self._guard(tau, diag)
         self._tau_last = tau.copy()
@@ -803,13 +808,14 @@ class DualStageController:
             diag.faults |= FAULT_BITS["torque_clip"]
             np.clip(tau, -self.model.effort_max, self.model.effort_max, out=tau)
 
-    def _safe_output(self, obs: Observation, t_start: float, bit: int) -> tuple[TorqueCommand, Diagnostics]:
+    def _safe_output(self, obs: Observation, t_start: float, c_start: float,
+                     bit: int) -> tuple[TorqueCommand, Diagnostics]:
         """The last finite torque command (zero before the first); the state is not
         touched here (a math fault keeps what its tick had updated before it)."""
         diag = Diagnostics(mode=self.mode, breaking=self.breaking, forces=self.f_prev.copy(),
                            desired=self._desired_last, faults=bit)
         diag.times = {"kinematics": 0.0, "quality": 0.0, "lp": 0.0, "qp": 0.0,
-                      "total": time.perf_counter() - t_start}
+                      "total": time.perf_counter() - t_start, "cpu": time.thread_time() - c_start}
         return TorqueCommand(obs.tick, self._tau_last.copy()), diag
 
     def _step(self, obs: Observation, diag: Diagnostics, t_start: float) -> np.ndarray:
@@ -1040,8 +1046,8 @@ class DualStageController:
                         -obj, a, 0.0, np.full(3, g.qdot_min), np.full(3, g.qdot_max)))
                     rate = -best.objective if best.success else float("nan")
                     diag.qdot_achievable = rate
-                else:  # without an LP this tick, diag.qdot_rate (NaN): the gait does not end on it
-                    rate = float(obj @ qdot_des) if glp is not None else diag.qdot_rate
+                else:  # a tick without a solved LP: its q̇_des is no optimum, the gait does not end on it
+                    rate = float(obj @ qdot_des) if glp is not None and sol.success else float("nan")
                 done = (elapsed >= g.min_duration - _SLACK and rate < g.delta) or elapsed >= g.max_duration - _SLACK
                 if done and c.in_contact[b]:
                     self._end_gait(obs.t, "end", diag, q, c)

@@ -14,7 +14,8 @@ Per control tick (2 ms) for the breaking finger ``I_b``:
 3. a solver backend returns ``q̇_des``; :func:`velocity_force_torque` turns it into the
    finger torque of eq. (9);
 4. the gait ends when ``Q̇ = cᵀ q̇_des < δ`` (end of Sec. 4.2; :func:`should_terminate` is that
-   test; the controller applies it after ``GaitConfig.min_duration``, with a
+   test; the controller makes the same comparison inline, on the per-tick path without
+   :func:`should_terminate`'s argument checks, after ``GaitConfig.min_duration``, with a
    ``max_duration`` bound and an optional "achievable" rate, see
    :class:`stack.config.GaitConfig`).
 
@@ -298,7 +299,7 @@ def clearance_coefficients(c, clearance: Clearance, weight: float, h_on: float) 
     Args:
         c: Quality-rate coefficients of eq. (7), shape (3,) [1/rad].
         clearance: The finger's :class:`Clearance`.
-        weight: Weight of the term [1/rad per unit of ``h``], ``≥ 0``.
+        weight: Weight of the term [1] (it scales ``clearance.gradient`` [1/rad]), ``≥ 0``.
         h_on: The term acts below this ``h`` [1].
     """
     if weight == 0.0 or clearance.h >= h_on:

@@ -99,6 +99,38 @@ def test_a_gait_whose_lp_fails_on_its_first_tick_reports_its_start():
     assert starts == ctrl.counters["gaits"], (events, ctrl.counters["gaits"])
 
 
+def test_a_gait_does_not_end_on_a_tick_whose_lp_failed():
+    """The fallback q̇_des of a failed LP (the previous command clipped) is no optimum: its
+    rate is not compared with δ. With the previous command zeroed its rate is 0 < δ, and
+    the gait still runs on that tick (and the next, whose LP solves)."""
+    cfg = config_from_dict({"solver": "exact", "fault": {"lp_fail_abort_ticks": 5}})
+    loop = Loop(config=cfg)
+    ctrl = loop.ctrl
+    solve = ctrl.lp_solver.solve
+    failing = {"on": False}
+    ctrl.lp_solver.solve = lambda problem: (Solution(None, "max_iter", "exact") if failing["on"]
+                                            else solve(problem))
+    tested = 0
+    while loop.obs.t < 6.0 and tested < 3:
+        old = (ctrl.mode == Mode.GAIT and ctrl.breaking >= 0
+               and loop.obs.t - ctrl.gait_since >= cfg.gait.min_duration + 0.01)
+        if old:
+            failing["on"] = True
+            ctrl.qdot_des_prev = np.zeros(3)
+        cmd, diag = ctrl.step(loop.obs)
+        if old:
+            assert diag.faults & FAULT_BITS["lp_fail"] and diag.qdot_rate == 0.0
+            assert diag.gait_event == "" and ctrl.mode == Mode.GAIT, (loop.obs.t, diag.gait_event)
+            tested += 1
+            failing["on"] = False
+        loop.obs = loop.plant.step(cmd)
+        if old:  # the next tick: its LP solves, the gait goes on unless that rate ends it
+            cmd, diag = ctrl.step(loop.obs)
+            assert not diag.faults & FAULT_BITS["lp_fail"]
+            loop.obs = loop.plant.step(cmd)
+    assert tested == 3
+
+
 def _starts_with_failing_lp(monkeypatch, abort_retry_after: float) -> list[dict]:
     """Gaits with the LP failing from 4.0 to 5.5 s (each aborted after two failed ticks)
     and a breaking-finger choice that always prefers finger 1 unless it is excluded:

@@ -436,12 +436,14 @@ def test_nonfinite_first_observation_and_zero_quaternion():
     cmd, d = loop.ctrl.step(bad)
     np.testing.assert_array_equal(cmd.tau, np.zeros(12))  # no command yet: zero torque
     assert d.faults == FAULT_BITS["nonfinite_obs"] and d.mode == Mode.APPROACH
+    assert 0.0 < d.times["cpu"] < 1.0 and 0.0 < d.times["total"] < 1.0  # the held tick is timed too
     loop.run(1.0)
     assert loop.ctrl.mode == Mode.HOLD
     last = loop.taus[-1]
     cmd, d = loop.ctrl.step(dataclasses.replace(loop.obs, object_quat=np.zeros(4)))  # finite, invalid
     assert d.faults == FAULT_BITS["math_fault"] and loop.ctrl.counters["math_faults"] == 1
     assert "zero quaternion" in loop.ctrl.last_fault
+    assert d.times["cpu"] > 0.0 and d.to_vector()[45] == d.times["cpu"]  # tick_cpu_s
     np.testing.assert_array_equal(cmd.tau, last)
 
 
