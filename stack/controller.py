@@ -1015,7 +1015,8 @@ class DualStageController:
                 diag.lp_status = sol.status
                 diag.lp_repaired = glp.repaired
                 self.counters["lp_repaired"] += int(glp.repaired)
-            if glp is not None and sol.success:
+            lp_solved = glp is not None and sol.success
+            if lp_solved:
                 qdot_des = sol.x
                 self._lp_fail_run = 0
             else:
@@ -1026,7 +1027,7 @@ class DualStageController:
                     qdot_des = np.clip(self.qdot_des_prev, glp.lp.lb, glp.lp.ub)
                 else:  # no LP box this tick: the previous velocity within (8b)
                     qdot_des = np.clip(self.qdot_des_prev, g.qdot_min, g.qdot_max)
-                    coef = np.full(3, np.nan)  # Q̇ unknown: the gait does not end on it
+                    coef = np.full(3, np.nan)  # Q̇ unknown
             times["lp"] = time.perf_counter() - t_lp0
             self.qdot_des_prev = qdot_des
             diag.qdot_des = qdot_des
@@ -1047,7 +1048,7 @@ class DualStageController:
                     rate = -best.objective if best.success else float("nan")
                     diag.qdot_achievable = rate
                 else:  # a tick without a solved LP: its q̇_des is no optimum, the gait does not end on it
-                    rate = float(obj @ qdot_des) if glp is not None and sol.success else float("nan")
+                    rate = float(obj @ qdot_des) if lp_solved else float("nan")
                 done = (elapsed >= g.min_duration - _SLACK and rate < g.delta) or elapsed >= g.max_duration - _SLACK
                 if done and c.in_contact[b]:
                     self._end_gait(obs.t, "end", diag, q, c)

@@ -106,10 +106,7 @@ def test_a_gait_does_not_end_on_a_tick_whose_lp_failed():
     cfg = config_from_dict({"solver": "exact", "fault": {"lp_fail_abort_ticks": 5}})
     loop = Loop(config=cfg)
     ctrl = loop.ctrl
-    solve = ctrl.lp_solver.solve
-    failing = {"on": False}
-    ctrl.lp_solver.solve = lambda problem: (Solution(None, "max_iter", "exact") if failing["on"]
-                                            else solve(problem))
+    failing = _failing_lp(ctrl)
     tested = 0
     while loop.obs.t < 6.0 and tested < 3:
         old = (ctrl.mode == Mode.GAIT and ctrl.breaking >= 0
@@ -173,14 +170,7 @@ def _run_with_failing_lp(cfg: ControllerConfig, t0: float, t1: float, until: flo
     ``t1`` [s]: the controller and its gait events (t [s], event)."""
     loop = Loop(config=cfg)
     ctrl = loop.ctrl
-    solve = ctrl.lp_solver.solve
-    failing = {"on": False}
-
-    def lp(problem):
-        sol = solve(problem)
-        return Solution(None, "max_iter", sol.solver) if failing["on"] else sol
-
-    ctrl.lp_solver.solve = lp  # instance attribute: this controller only
+    failing = _failing_lp(ctrl)
     events = []
     while loop.obs.t < until:
         failing["on"] = t0 <= loop.obs.t < t1
@@ -189,6 +179,20 @@ def _run_with_failing_lp(cfg: ControllerConfig, t0: float, t1: float, until: flo
             events.append((loop.obs.t, diag.gait_event))
         loop.obs = loop.plant.step(cmd)
     return ctrl, events
+
+
+def _failing_lp(ctrl) -> dict:
+    """Make ``ctrl``'s gait LP report ``max_iter`` while the returned switch's ``"on"`` is
+    true (instance attribute: this controller only)."""
+    solve = ctrl.lp_solver.solve
+    failing = {"on": False}
+
+    def lp(problem):
+        sol = solve(problem)
+        return Solution(None, "max_iter", sol.solver) if failing["on"] else sol
+
+    ctrl.lp_solver.solve = lp
+    return failing
 
 
 def test_the_converged_start_check_solves_on_start_ticks_only_and_leaves_the_run_as_it_was():
