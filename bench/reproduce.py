@@ -21,6 +21,7 @@ import multiprocessing as mp
 import platform
 import sys
 import time
+from importlib import metadata
 from pathlib import Path
 
 from bench.run import require_number
@@ -129,10 +130,27 @@ def read_results(p: argparse.ArgumentParser, out_json: Path) -> tuple[dict, dict
     return data, meta
 
 
+#: Packages whose versions decide a run's digits (the simulator, the model, the solvers).
+RUN_PACKAGES = ("mujoco", "pin", "piqp", "proxsuite", "numpy", "numba")
+
+
+def package_versions() -> dict[str, str | None]:
+    """Installed versions of :data:`RUN_PACKAGES` (``None``: not installed)."""
+    versions = {}
+    for pkg in RUN_PACKAGES:
+        try:
+            versions[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            versions[pkg] = None
+    return versions
+
+
 def machine_meta() -> dict:
-    """Where and when a results file was measured (machine, cores, Python, UTC time)."""
+    """Where and when a results file was measured (machine, cores, Python, package
+    versions, UTC time)."""
     return {"machine": platform.processor() or platform.machine(), "cores": mp.cpu_count(),
-            "python": platform.python_version(), "when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+            "python": platform.python_version(), "versions": package_versions(),
+            "when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
 
 
 def fmt(v, scale=1.0, nd=1, unit=""):
@@ -159,9 +177,12 @@ def in_parallel(jobs: int) -> str:
 
 
 def machine_line(meta: dict) -> str:
-    """The reports' first sentence: machine, cores, Python, runs in parallel, when."""
-    return (f"Machine: {meta['machine']}, {meta['cores']} cores, Python {meta['python']}; {in_parallel(meta['jobs'])}; "
-            f"{meta['when']}.")
+    """The reports' first sentence: machine, cores, Python, package versions (reports
+    written before they were recorded have none), runs in parallel, when."""
+    versions = meta.get("versions") or {}
+    packages = "".join(f", {pkg} {ver or 'not installed'}" for pkg, ver in versions.items())
+    return (f"Machine: {meta['machine']}, {meta['cores']} cores, Python {meta['python']}{packages}; "
+            f"{in_parallel(meta['jobs'])}; {meta['when']}.")
 
 
 def _old_command(meta: dict) -> str:

@@ -203,3 +203,18 @@ def test_the_report_names_the_command_it_ran(tmp_path):
     # a report written before reports recorded their command keeps the old text
     del meta["command"]
     assert "Command: `.venv/bin/python bench/reproduce.py`" in reproduce.render(meta, [], {})
+
+
+def test_the_report_names_the_package_versions_it_ran_with(tmp_path):
+    from importlib import metadata
+
+    out = tmp_path / "r.md"
+    argv = ["--only", "cylinder, gaits, piqp", "--duration", "0.2", "--solvers", "piqp", "--jobs", "1", "--out", str(out)]
+    assert reproduce.main(argv) == 0
+    meta = _json.loads(out.with_suffix(".json").read_text())["_meta"]
+    assert meta["versions"]["mujoco"] == metadata.version("mujoco")
+    assert meta["versions"]["pin"] == metadata.version("pin")
+    first = next(line for line in out.read_text().splitlines() if line.startswith("Machine:"))
+    assert f", mujoco {metadata.version('mujoco')}, pin {metadata.version('pin')}, piqp " in first
+    # a report written before reports recorded versions keeps the old sentence
+    assert reproduce.machine_line(META) == "Machine: x86_64, 2 cores, Python 3.11; 2 runs in parallel; now."
