@@ -43,9 +43,14 @@ either. Constructor defaults, with numbers from streams of the generators in
   20000. With all of the above: LP objective ≤ 2e-9, x ≤ 1.1e-8; QP forces ≤ 1e-7 N,
   objective ≤ 2e-11 relative, no failures warm or cold in 20 streams × 1000 ticks.
 
-ProxQP 0.8.0 warm-started streams are not bitwise reproducible between processes (same
-data, same settings: different iterates and iteration counts; cold solves and PIQP are
-reproducible), so rare failures move from tick to tick between runs.
+ProxQP 0.8.0 warm-started force-QP streams are not bitwise reproducible between
+processes (same data, same settings: different iterates and iteration counts; the LP
+stream, cold solves and PIQP are reproducible), so rare failures move from tick to tick
+between runs. It is the memory layout, not the data: ProxSuite's package loads its AVX2
+build on this machine's CPU, and with the layout fixed (``setarch -R``,
+``PYTHONHASHSEED=0``) or with its plain build instead, every run is the same to the last
+bit, closed loop too, at the same speed (``bench/proxsuite_determinism.py``,
+``bench/results/proxsuite_determinism.md``).
 
 Settings are read when the ``QP`` object is (re)built: after changing an attribute call
 :meth:`reset`.
