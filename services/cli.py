@@ -2,6 +2,7 @@
 
 Subcommands:
     info        build the scene, let the open hand settle without grasping, print a model summary
+                and what solves each solver backend (library, version, build)
     run         one closed-loop experiment: in one process (default), or ``--transport
                 lockstep|realtime``: plant and controller processes over zenoh on loopback
     demo        the default experiment as two processes over zenoh (lockstep), summary + output folder
@@ -40,6 +41,7 @@ def _info(args: argparse.Namespace) -> int:
     from stack.messages import TorqueCommand
     from stack.model import JOINT_NAMES, HandModel
     from stack.plant import ARMATURE, ObjectSpec, Plant, PlantConfig
+    from stack.solvers import LP_BACKENDS, solver_libraries
 
     obj = ObjectSpec(shape=args.object)
     plant = Plant(PlantConfig(object=obj))
@@ -56,6 +58,9 @@ def _info(args: argparse.Namespace) -> int:
     print(f"MuJoCo          nbody {plant.model.nbody}, ngeom {plant.model.ngeom}, "
           f"physics dt {plant.config.physics_dt * 1e3:.1f} ms, control dt {plant.config.control_dt * 1e3:.1f} ms")
     print(f"object          {obj.shape}, mass {obj.mass} kg, friction {obj.friction}")
+    for name in LP_BACKENDS:
+        lib = solver_libraries(name)
+        print(f"solver {name:<10}LP {lib['lp']}, QP {lib['qp']}")
     print(f"after 1 s settle (gravity compensation only): t = {obs.t:.3f} s, "
           f"object z = {obs.object_pos[2]:.4f} m, contacts = {obs.tactile.in_contact.astype(int).tolist()}")
     for k in range(4):

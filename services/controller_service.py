@@ -92,6 +92,7 @@ from stack.config import ConfigError, ControllerConfig
 from stack.controller import DIAG_FIELDS, DualStageController
 from stack.experiment import ExperimentSpec, controller_config, plant_config
 from stack.model import HandModel
+from stack.solvers import solver_libraries
 
 from .figures import Rejections, not_on_wire, wire_fields
 from .options import spec_fingerprint
@@ -224,6 +225,7 @@ class ControllerService:
                 "encode_errors": self.encode_errors, "ignored_events": self.ignored_events,
                 "running": self.controller is not None, "plant_present": self.plant.alive.is_set(),
                 "counters": self.counters(), "solvers": ["proxsuite", "piqp", "exact"],
+                "solver_library": solver_libraries(self.solver),
                 "rejected_by_reason": dict(self.rejected.by_reason),
                 "inbox_overflow": {"observation": self.observations.overflow, "event": self.events.overflow}}
 
@@ -495,7 +497,8 @@ class ControllerService:
         self._cached = None
         self._retired = Counter()
         self._ran = True
-        log.info("run %d: controller with solver %s", epoch, self.solver)
+        log.info("run %d: controller with solver %s (LP %s, QP %s)", epoch, self.solver,
+                 *solver_libraries(self.solver).values())
         if tick != 0:
             self.controller.join()
             self.resyncs += 1

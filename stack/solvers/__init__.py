@@ -34,6 +34,7 @@ __all__ = [
     "available_solvers",
     "make_lp_solver",
     "make_qp_solver",
+    "solver_libraries",
 ]
 
 #: LP backends (paper eq. 8) by name.
@@ -57,6 +58,20 @@ class UnknownSolverError(ValueError):
 
 class UnknownSettingError(TypeError):
     """A keyword setting is not accepted by the requested backend."""
+
+
+def solver_libraries(name: str) -> dict[str, str]:
+    """What solves the LP and the QP of backend ``name``: ``{"lp": ..., "qp": ...}``, each
+    the library, its version and the build loaded (see ``_Backend.library``).
+
+    Raises:
+        UnknownSolverError: ``name`` is not a registered backend (message lists them).
+    """
+    for kind, registry in (("LP", LP_BACKENDS), ("QP", QP_BACKENDS)):
+        if not isinstance(name, str) or name not in registry:
+            valid = ", ".join(repr(k) for k in registry)
+            raise UnknownSolverError(f"unknown {kind} solver {name!r}; valid names: {valid}")
+    return {"lp": LP_BACKENDS[name].library, "qp": QP_BACKENDS[name].library}
 
 
 def available_solvers() -> dict[str, list[str]]:

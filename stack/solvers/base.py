@@ -132,6 +132,10 @@ class _Backend(abc.ABC):
     #: Registry name of the backend ("exact", "proxsuite", "piqp").
     name: str = ""
 
+    #: The library that solves, with its version and, where it has several, the build
+    #: loaded (e.g. ``"proxsuite 0.8.0 (proxsuite_pywrap_avx2)"``).
+    library: str = ""
+
     @abc.abstractmethod
     def reset(self) -> None:
         """Drop the warm start and any cached solver state; the next solve is cold."""

@@ -15,6 +15,7 @@ import math
 import time
 
 import numpy as np
+import scipy
 from scipy.optimize import nnls
 
 from .base import LPSolver, QPSolver, check_lp, check_qp
@@ -169,6 +170,7 @@ class ExactLP(LPSolver):
     """
 
     name = "exact"
+    library = f"numpy {np.__version__} (vertex enumeration in stack.solvers.exact)"
 
     def __init__(self, *, feas_tol: float = 1e-12) -> None:
         if not feas_tol >= 0.0:
@@ -226,6 +228,7 @@ class ExactQP(QPSolver):
     """
 
     name = "exact"
+    library = f"scipy {scipy.__version__} (nnls)"
 
     def __init__(self, *, maxiter: int | None = None) -> None:
         if maxiter is not None and (int(maxiter) != maxiter or maxiter < 1):

@@ -66,6 +66,7 @@ class _PiqpBackend:
     """Shared life cycle of the persistent ``piqp.DenseSolver``."""
 
     name = "piqp"
+    library = f"piqp {piqp.__version__}"
 
     eps_abs: float
     eps_rel: float

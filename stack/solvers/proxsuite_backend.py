@@ -77,6 +77,7 @@ import math
 import time
 
 import numpy as np
+import proxsuite
 from proxsuite import proxqp
 
 from ..jit import kernel
@@ -137,6 +138,10 @@ class _ProxsuiteBackend:
     """Shared life cycle of the persistent ``proxqp.dense.QP`` object."""
 
     name = "proxsuite"
+    #: ``proxqp`` is the module of the build the package loaded: ``proxsuite_pywrap_avx2``
+    #: on a CPU with AVX2, ``proxsuite_pywrap`` (plain) otherwise or through the shim of
+    #: ``bench/proxsuite_determinism.py``.
+    library = f"proxsuite {proxsuite.__version__} ({proxqp.__name__.split('.')[-2]})"
 
     eps_abs: float
     eps_rel: float

@@ -71,3 +71,21 @@ def test_markdown_names_skipped_conditions_and_counts():
     md = pd.markdown(report)
     assert "not run: setarch not found" in md
     assert "| qp | auto | x | **2** of 2 | 5–6 | 0 | 50.0–52.0 | 90.0–95.0 |" in md
+
+
+@pytest.mark.parametrize("condition", ["auto", "plain"])
+def test_fingergait_info_names_the_proxsuite_build_in_use(tmp_path, condition):
+    """The README's recipe: ``PYTHONPATH=DIR fingergait info`` shows the plain build."""
+    from importlib import metadata
+
+    from proxsuite import proxqp
+
+    prefix, env = pd.condition_runner(condition, pd.make_shim(tmp_path))
+    proc = subprocess.run([*prefix, sys.executable, "-c", "from services.cli import main; raise SystemExit(main(['info']))"],
+                          cwd=pd.ROOT, env=env, capture_output=True, text=True, timeout=120, check=False)
+    assert proc.returncode == 0, proc.stderr
+    line = next(ln for ln in proc.stdout.splitlines() if ln.startswith("solver proxsuite"))
+    build = "proxsuite_pywrap" if condition == "plain" else proxqp.__name__.split(".")[1]
+    version = metadata.version("proxsuite")
+    assert f"LP proxsuite {version} ({build}), QP proxsuite {version} ({build})" in line, line
+    assert any(ln.startswith("solver piqp      LP piqp ") for ln in proc.stdout.splitlines())

@@ -242,6 +242,16 @@ def test_a_rejoin_or_a_returning_plant_keeps_the_solver_only_a_new_run_switches(
     assert service.solver == other
 
 
+def test_the_config_reply_names_the_library_of_the_solver_in_use(service, observation):
+    from stack.solvers import solver_libraries
+
+    assert service.settings()["solver_library"] == solver_libraries(service.solver)
+    other = next(s for s in ("exact", "piqp", "proxsuite") if s != service.solver)
+    service.next_solver = other
+    service.handle(_msg(observation, 0, epoch=1))  # the next run switches
+    assert service.settings()["solver_library"] == solver_libraries(other)
+
+
 def test_a_stray_of_another_epoch_does_not_switch_the_solver_of_the_run(service, observation):
     first = service.solver
     other = next(s for s in ("exact", "piqp", "proxsuite") if s != first)

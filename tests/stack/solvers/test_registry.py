@@ -218,3 +218,31 @@ def test_nonfinite_library_result_is_an_error():
     assert "non-finite x" in sol.message
     sol = solver._solution(p, np.array([np.inf, 0.0, 0.0]), "max_iter", 3, 1e-6)
     assert sol.status == "max_iter" and sol.x is None
+
+
+def test_solver_libraries_name_the_library_version_and_build():
+    from importlib import metadata
+
+    from proxsuite import proxqp
+
+    from stack.solvers import solver_libraries
+
+    assert solver_libraries("piqp") == {"lp": f"piqp {metadata.version('piqp')}",
+                                        "qp": f"piqp {metadata.version('piqp')}"}
+    build = proxqp.__name__.split(".")[1]  # the build this process loaded
+    assert build.startswith("proxsuite_pywrap")
+    prox = f"proxsuite {metadata.version('proxsuite')} ({build})"
+    assert solver_libraries("proxsuite") == {"lp": prox, "qp": prox}
+    exact = solver_libraries("exact")
+    assert exact["lp"].startswith(f"numpy {metadata.version('numpy')} ")
+    assert exact["qp"] == f"scipy {metadata.version('scipy')} (nnls)"
+    for name in NAMES:  # every registered backend says what solves it
+        assert LP_BACKENDS[name].library and QP_BACKENDS[name].library
+
+
+@pytest.mark.parametrize("bad", ["osqp", "", 3, None])
+def test_solver_libraries_of_an_unknown_name_lists_the_valid_names(bad):
+    from stack.solvers import solver_libraries
+
+    with pytest.raises(UnknownSolverError, match="valid names: 'exact', 'proxsuite', 'piqp'"):
+        solver_libraries(bad)
