@@ -21,10 +21,9 @@ import multiprocessing as mp
 import platform
 import sys
 import time
-from importlib import metadata
 from pathlib import Path
 
-from bench.run import require_number
+from bench.run import cpu_model, package_versions, require_number
 from stack.config import ConfigError, ControllerConfig, config_from_dict, load_config
 from stack.experiment import ExperimentSpec, run_experiment
 from stack.plant import ContactSpec, ObjectSpec
@@ -134,22 +133,11 @@ def read_results(p: argparse.ArgumentParser, out_json: Path) -> tuple[dict, dict
 RUN_PACKAGES = ("mujoco", "pin", "piqp", "proxsuite", "numpy", "numba")
 
 
-def package_versions() -> dict[str, str | None]:
-    """Installed versions of :data:`RUN_PACKAGES` (``None``: not installed)."""
-    versions = {}
-    for pkg in RUN_PACKAGES:
-        try:
-            versions[pkg] = metadata.version(pkg)
-        except metadata.PackageNotFoundError:
-            versions[pkg] = None
-    return versions
-
-
 def machine_meta() -> dict:
-    """Where and when a results file was measured (machine, cores, Python, package
-    versions, UTC time)."""
-    return {"machine": platform.processor() or platform.machine(), "cores": mp.cpu_count(),
-            "python": platform.python_version(), "versions": package_versions(),
+    """Where and when a results file was measured (CPU model, cores, Python, package
+    versions of :data:`RUN_PACKAGES`, UTC time)."""
+    return {"machine": cpu_model(), "cores": mp.cpu_count(),
+            "python": platform.python_version(), "versions": package_versions(RUN_PACKAGES),
             "when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
 
 
