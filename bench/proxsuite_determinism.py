@@ -48,6 +48,8 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.run import require_folder, require_number
+
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "bench" / "results"
 JOBS = ("qp", "lp", "closed-loop")
@@ -282,10 +284,8 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"unknown job(s) {', '.join(map(repr, unknown))}; valid: {', '.join(JOBS)}")
     if args.runs < 2:
         p.error(f"--runs must be >= 2 (reproducibility needs two runs to compare), got {args.runs}")
-    if not args.duration > 0:
-        p.error(f"--duration must be > 0, got {args.duration}")
-    if args.out.suffix in (".md", ".json"):
-        p.error(f"--out is a folder (it gets proxsuite_determinism.md and .json), got {str(args.out)!r}")
+    require_number(p, "--duration", args.duration, unit="s")
+    require_folder(p, args.out, "proxsuite_determinism")
     command = " ".join(["python -m bench.proxsuite_determinism", *(sys.argv[1:] if argv is None else argv)])
     report = run(args.jobs, args.runs, args.limit, args.duration, command)
     args.out.mkdir(parents=True, exist_ok=True)

@@ -131,6 +131,13 @@ def require_number(parser: argparse.ArgumentParser, name: str, value, *, zero_ok
                  + f"{note}, got {shown}")
 
 
+def require_folder(parser: argparse.ArgumentParser, out: Path, stem: str) -> None:
+    """``parser.error`` (usage, exit 2) when ``--out`` names a ``.md`` / ``.json`` file:
+    the script writes ``stem.md`` and ``stem.json`` into the folder ``out``."""
+    if out.suffix in (".md", ".json"):
+        parser.error(f"--out is a folder (it gets {stem}.md and {stem}.json), got {str(out)!r}")
+
+
 def read_report_json(parser: argparse.ArgumentParser, path: Path, option: str = "--report-only") -> dict:
     """The JSON object in ``path`` (a report written by a bench script), or ``parser.error``
     naming ``option`` when the file is missing, unreadable or not a JSON object."""

@@ -50,7 +50,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from bench.run import cpu_model
+from bench.run import cpu_model, require_folder
 from services.figures import percentiles_us
 from stack.config import config_from_dict
 from stack.controller import DualStageController, Mode
@@ -289,8 +289,7 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--duration must be > 0, got {args.duration}")
     if args.repeats < 1:
         p.error(f"--repeats must be >= 1, got {args.repeats}")
-    if args.out.suffix in (".md", ".json"):
-        p.error(f"--out is a folder (it gets tick_replay.md and tick_replay.json), got {str(args.out)!r}")
+    require_folder(p, args.out, "tick_replay")
     gaps_text = ",".join(args.idle_gaps)
     try:
         gaps = tuple(float(g) for g in gaps_text.split(",") if g)

@@ -52,7 +52,8 @@ def test_worker_failure_is_an_error_with_its_stderr(tmp_path):
 @pytest.mark.parametrize("args, message", [
     (["--runs", "1"], "--runs must be >= 2"),
     (["--jobs", "qp", "bogus"], "unknown job"),
-    (["--duration", "0"], "--duration must be > 0"),
+    (["--duration", "0"], "--duration must be finite and > 0 [s]"),
+    (["--duration", "nan"], "--duration must be finite and > 0 [s]"),
     (["--out", "x.md"], "is a folder"),
 ])
 def test_bad_arguments_are_usage_errors(args, message):
