@@ -8,8 +8,8 @@ hashes its results bit for bit:
   object, reset at each recorded window); the hash covers every solution x.
 - ``closed-loop``: the default task (cylinder, gaits) for ``--duration`` simulated seconds
   in process (:func:`stack.experiment.run_experiment`, solver ``proxsuite``); the hash
-  covers the plant's recorded physics (object pose, joint angles and velocities, torques,
-  contact forces).
+  covers the recorded physics and commands (object pose, joint angles and velocities,
+  torques, tactile normal forces) and the controller's force-QP solution ``forces``.
 
 Each job runs ``--runs`` times under three conditions:
 
@@ -27,7 +27,10 @@ depend on where the memory lies, not on the data: vectorised arithmetic whose ro
 depends on alignment. Timing (median and p99 per solve) is reported to show what the AVX
 build buys on problems of this size; it is wall clock on a shared machine.
 
-Run: ``.venv/bin/python -m bench.proxsuite_determinism`` (≈ 3 min; writes
+Workers get this repository and, for ``plain``, the shim as their ``PYTHONPATH``, not the
+caller's; ``PYTHONHASHSEED`` is set only for the fixed layout.
+
+Run: ``.venv/bin/python -m bench.proxsuite_determinism`` (≈ 75 s with 4 runs; writes
 ``bench/results/proxsuite_determinism.md`` and ``.json``).
 """
 
@@ -54,18 +57,28 @@ ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "bench" / "results"
 JOBS = ("qp", "lp", "closed-loop")
 CONDITIONS = ("auto", "auto, fixed layout", "plain")
-#: Recorded series the closed-loop hash covers (the plant's physics, not timings).
+#: Recorded series the closed-loop hash covers (physics, commands and the force-QP
+#: solution; no timings).
 PHYSICS_SERIES = ("object_pos", "object_yaw", "q", "qdot", "tau", "normal_force", "forces")
 #: Seconds one worker process may take before the run is abandoned with an error.
 WORKER_TIMEOUT_S = 600.0
 
 
 def installed_package_dir() -> Path:
-    """Folder of the installed ``proxsuite`` package (found without importing it)."""
+    """Folder of the installed ``proxsuite`` package (found without importing it).
+
+    Raises:
+        RuntimeError: proxsuite is not installed, or what this interpreter finds is a shim
+            (``PYTHONPATH`` names one): the shim is built from the installed package.
+    """
     spec = importlib.util.find_spec("proxsuite")
-    if spec is None or not spec.submodule_search_locations:
+    if spec is None or not spec.submodule_search_locations or spec.origin is None:
         raise RuntimeError("proxsuite is not installed in this interpreter")
-    return Path(list(spec.submodule_search_locations)[0])
+    init = Path(spec.origin)
+    if init.is_symlink():
+        raise RuntimeError(f"import proxsuite finds the shim {init.parent} (on PYTHONPATH?); "
+                           "run without it so that the installed package is found")
+    return init.parent
 
 
 def make_shim(folder: Path) -> Path:
@@ -97,9 +110,16 @@ def make_shim(folder: Path) -> Path:
 
 
 def _hash_arrays(arrays) -> str:
+    """SHA-256 over every array's shape and float64 bytes; ``None`` (a failed solve, no x)
+    hashes as a marker of its own."""
     h = hashlib.sha256()
     for a in arrays:
-        h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+        if a is None:
+            h.update(b"no solution;")
+            continue
+        a = np.ascontiguousarray(a, dtype=np.float64)
+        h.update(repr(a.shape).encode())
+        h.update(a.tobytes())
     return h.hexdigest()
 
 
@@ -150,7 +170,7 @@ def _command(job: str, limit: int, duration: float) -> list[str]:
 
 def condition_runner(condition: str, shim: Path):
     """``(prefix, env)`` for a worker under ``condition``, or ``None`` with no ``setarch``."""
-    env = dict(os.environ)
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHASHSEED")}
     path = [str(ROOT)]
     prefix: list[str] = []
     if condition == "plain":
@@ -161,7 +181,7 @@ def condition_runner(condition: str, shim: Path):
             return None
         prefix = [setarch, "-R"]
         env["PYTHONHASHSEED"] = "0"
-    env["PYTHONPATH"] = os.pathsep.join(path + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
+    env["PYTHONPATH"] = os.pathsep.join(path)
     return prefix, env
 
 
@@ -169,7 +189,8 @@ def run_worker(prefix: list[str], env: dict, job: str, limit: int, duration: flo
     """Start one worker process and return its JSON result.
 
     Raises:
-        RuntimeError: The worker failed, timed out or printed no result (with its stderr).
+        RuntimeError: The worker failed, timed out or printed no result or a malformed one
+            (with its stderr).
     """
     cmd = [*prefix, *_command(job, limit, duration)]
     try:
@@ -181,7 +202,10 @@ def run_worker(prefix: list[str], env: dict, job: str, limit: int, duration: flo
     if proc.returncode != 0 or not lines:
         raise RuntimeError(f"worker {' '.join(cmd)} exited {proc.returncode} without a result; "
                            f"stderr: {proc.stderr.strip()[-2000:]}")
-    return json.loads(lines[-1])
+    try:
+        return json.loads(lines[-1])
+    except json.JSONDecodeError as exc:
+        raise RuntimeError(f"worker {' '.join(cmd)} printed a malformed result ({exc}): {lines[-1][:200]!r}") from exc
 
 
 def run(jobs, runs: int, limit: int, duration: float, command: str, progress=print) -> dict:
@@ -273,11 +297,12 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(work(args.worker, args.limit, args.duration)))
         return 0
     if args.shim is not None:
+        shim = args.shim.resolve()
         try:
-            make_shim(args.shim)
-        except RuntimeError as exc:
-            p.error(str(exc))
-        print(f"PYTHONPATH={args.shim}  # import proxsuite now loads its plain build")
+            make_shim(shim)
+        except (RuntimeError, OSError) as exc:
+            p.error(f"--shim {args.shim}: {exc}")
+        print(f"PYTHONPATH={shim}  # import proxsuite now loads its plain build")
         return 0
     unknown = [j for j in args.jobs if j not in JOBS]
     if unknown:
@@ -285,10 +310,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.runs < 2:
         p.error(f"--runs must be >= 2 (reproducibility needs two runs to compare), got {args.runs}")
     require_number(p, "--duration", args.duration, unit="s")
+    require_number(p, "--limit", args.limit, zero_ok=True, note=" (0: all)")
     require_folder(p, args.out, "proxsuite_determinism")
     command = " ".join(["python -m bench.proxsuite_determinism", *(sys.argv[1:] if argv is None else argv)])
     report = run(args.jobs, args.runs, args.limit, args.duration, command)
-    args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "proxsuite_determinism.json").write_text(json.dumps(report, indent=1) + "\n")
     (args.out / "proxsuite_determinism.md").write_text(markdown(report))
     print(markdown(report))

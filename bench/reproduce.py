@@ -130,7 +130,7 @@ def read_results(p: argparse.ArgumentParser, out_json: Path) -> tuple[dict, dict
 
 
 #: Packages whose versions decide a run's digits (the simulator, the model, the solvers).
-RUN_PACKAGES = ("mujoco", "pin", "piqp", "proxsuite", "numpy", "numba")
+RUN_PACKAGES = ("mujoco", "pin", "piqp", "proxsuite", "scipy", "numpy", "numba")
 
 
 def machine_meta() -> dict:
@@ -164,12 +164,21 @@ def in_parallel(jobs: int) -> str:
     return f"{jobs} run{'s' if jobs != 1 else ''} in parallel"
 
 
+def _packages(versions: dict | None) -> str:
+    """``", mujoco 4.2.0, pin 4.1.0, …"``: the recorded package versions (none recorded: "")."""
+    return "".join(f", {pkg} {ver or 'not installed'}" for pkg, ver in (versions or {}).items())
+
+
+def _where(rerun: dict) -> str:
+    """A merged re-run's machine and package versions (``""`` for re-runs recorded before
+    they were)."""
+    return f"; on {rerun['machine']}{_packages(rerun.get('versions'))}" if "machine" in rerun else ""
+
+
 def machine_line(meta: dict) -> str:
     """The reports' first sentence: machine, cores, Python, package versions (reports
     written before they were recorded have none), runs in parallel, when."""
-    versions = meta.get("versions") or {}
-    packages = "".join(f", {pkg} {ver or 'not installed'}" for pkg, ver in versions.items())
-    return (f"Machine: {meta['machine']}, {meta['cores']} cores, Python {meta['python']}{packages}; "
+    return (f"Machine: {meta['machine']}, {meta['cores']} cores, Python {meta['python']}{_packages(meta.get('versions'))}; "
             f"{in_parallel(meta['jobs'])}; {meta['when']}.")
 
 
@@ -194,8 +203,9 @@ def render(meta: dict, results: list, extra: dict) -> str:
         "How far this hand can turn the cylinder without gaits: `results/no_gait_limit.md`.",
         *([f"Controller configuration: `{meta['config']}` on top of the defaults (every row's own change on top "
            f"of that): `{json.dumps(meta['config_overrides'], sort_keys=True)}`."] if meta.get("config") else []),
-        *[f"Re-run on {r['when']} with `{r.get('command', '--merge')}` ({in_parallel(r['jobs'])}), after a "
-          f"change that only they exercise: {', '.join(r['rows'])}." for r in meta.get("reruns", [])],
+        *[f"Re-run on {r['when']} with `{r.get('command', '--merge')}` ({in_parallel(r['jobs'])}"
+          f"{_where(r)}), after a change that only they exercise: {', '.join(r['rows'])}."
+          for r in meta.get("reruns", [])],
         "'Tracked' rotation: up to the first time after settling that the orientation error exceeds 0.1 rad. "
         "Errors are maxima after settling (grasp + lift time + 0.5 s) over the whole run. "
         "ΔQ: Q at the end minus Q at the start of each completed gait (includes the holders' manipulability, which "
@@ -338,7 +348,8 @@ def main(argv: list[str] | None = None) -> int:
             old_meta = old.pop("_meta")
             old_meta["reruns"] = [*old_meta.get("reruns", []),
                                   {"when": meta["when"], "jobs": a.jobs, "rows": meta["rows"],
-                                   "command": meta["command"]}]
+                                   "command": meta["command"], "machine": meta["machine"],
+                                   "versions": meta["versions"]}]
             data, meta = {**old, **dict(all_results)}, old_meta
             results = [(n, data[n]) for n in meta["rows"]]
             extra = {k: v for k, v in data.items() if k not in meta["rows"]}

@@ -132,10 +132,15 @@ def require_number(parser: argparse.ArgumentParser, name: str, value, *, zero_ok
 
 
 def require_folder(parser: argparse.ArgumentParser, out: Path, stem: str) -> None:
-    """``parser.error`` (usage, exit 2) when ``--out`` names a ``.md`` / ``.json`` file:
-    the script writes ``stem.md`` and ``stem.json`` into the folder ``out``."""
-    if out.suffix in (".md", ".json"):
+    """Create the ``--out`` folder ``out`` (the script writes ``stem.md`` and ``stem.json``
+    into it) before anything runs, or ``parser.error`` (usage, exit 2) when it names a
+    ``.md`` / ``.json`` file, is an existing file or cannot be created."""
+    if out.suffix in (".md", ".json") or (out.exists() and not out.is_dir()):
         parser.error(f"--out is a folder (it gets {stem}.md and {stem}.json), got {str(out)!r}")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        parser.error(f"--out {str(out)!r}: cannot create the folder ({exc.strerror or exc})")
 
 
 def read_report_json(parser: argparse.ArgumentParser, path: Path, option: str = "--report-only") -> dict:

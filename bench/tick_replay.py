@@ -301,7 +301,6 @@ def main(argv: list[str] | None = None) -> int:
                      command=" ".join(["python -m bench.tick_replay", *(sys.argv[1:] if argv is None else argv)]))
     except ValueError as exc:
         p.error(str(exc))
-    args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "tick_replay.json").write_text(json.dumps(report, indent=1) + "\n")
     (args.out / "tick_replay.md").write_text(markdown(report))
     print(markdown(report))

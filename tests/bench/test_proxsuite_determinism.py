@@ -25,7 +25,7 @@ def test_shim_holds_only_the_plain_build(tmp_path):
         pd.make_shim(tmp_path)
 
 
-def test_plain_build_runs_are_bit_reproducible(tmp_path):
+def test_plain_build_loads_and_two_runs_agree(tmp_path):
     prefix, env = pd.condition_runner("plain", pd.make_shim(tmp_path))
     a, b = (pd.run_worker(prefix, env, "qp", LIMIT, 1.0) for _ in range(2))
     assert a["module"] == b["module"] == "proxsuite.proxsuite_pywrap.proxqp"
@@ -55,11 +55,48 @@ def test_worker_failure_is_an_error_with_its_stderr(tmp_path):
     (["--duration", "0"], "--duration must be finite and > 0 [s]"),
     (["--duration", "nan"], "--duration must be finite and > 0 [s]"),
     (["--out", "x.md"], "is a folder"),
+    (["--out", "{file}"], "is a folder"),
+    (["--limit", "-1"], "--limit must be finite and >= 0 (0: all)"),
+    (["--shim", "{file}"], "--shim"),
 ])
-def test_bad_arguments_are_usage_errors(args, message):
+def test_bad_arguments_are_usage_errors(tmp_path, args, message):
+    (tmp_path / "a_file").write_text("")
+    args = [a.format(file=tmp_path / "a_file") for a in args]
     proc = subprocess.run([sys.executable, "-m", "bench.proxsuite_determinism", *args],
                           cwd=pd.ROOT, capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 2 and message in proc.stderr
+    assert proc.returncode == 2 and message in proc.stderr, proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_workers_do_not_inherit_the_callers_pythonpath_or_hash_seed(tmp_path, monkeypatch):
+    monkeypatch.setenv("PYTHONPATH", str(tmp_path / "elsewhere"))
+    monkeypatch.setenv("PYTHONHASHSEED", "5")
+    shim = tmp_path / "s"
+    shim.mkdir()
+    _, auto = pd.condition_runner("auto", shim)
+    assert auto["PYTHONPATH"] == str(pd.ROOT) and "PYTHONHASHSEED" not in auto
+    _, plain = pd.condition_runner("plain", shim)
+    assert plain["PYTHONPATH"].split(":") == [str(shim), str(pd.ROOT)]
+    fixed = pd.condition_runner("auto, fixed layout", shim)
+    if fixed is not None:  # no setarch: the condition is skipped
+        assert fixed[1]["PYTHONHASHSEED"] == "0" and fixed[0][1] == "-R"
+
+
+def test_a_shim_on_the_path_is_not_taken_for_the_installed_package(tmp_path):
+    pd.make_shim(tmp_path)
+    proc = subprocess.run([sys.executable, "-c", "from bench.proxsuite_determinism import make_shim; "
+                           f"make_shim(__import__('pathlib').Path({str(tmp_path / 'again')!r}))"],
+                          cwd=pd.ROOT, env={"PYTHONPATH": f"{tmp_path}:{pd.ROOT}", "PATH": "/usr/bin:/bin"},
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode != 0 and "finds the shim" in proc.stderr, proc.stderr
+
+
+def test_the_hash_tells_a_failed_solve_and_shapes_apart():
+    import numpy as np
+
+    assert pd._hash_arrays([None]) != pd._hash_arrays([np.array([np.nan])])
+    assert pd._hash_arrays([np.zeros(2)]) != pd._hash_arrays([np.zeros((1, 2))])
+    assert pd._hash_arrays([np.zeros(2), np.ones(1)]) == pd._hash_arrays([np.zeros(2), np.ones(1)])
 
 
 def test_markdown_names_skipped_conditions_and_counts():

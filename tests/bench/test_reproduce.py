@@ -41,6 +41,12 @@ def test_rerun_rows_are_named_in_the_report():
     assert ("Re-run on 2026-12-18 05:47 UTC with `--merge` (2 runs in parallel), after a change that only they "
             "exercise: stuck.") in text
     assert "Re-run on" not in reproduce.render(META, [("stuck", _summary())], {})
+    # a re-run recorded with its machine and package versions names them
+    rerun = {"when": "w", "jobs": 1, "rows": ["stuck"], "command": "c", "machine": "AMD EPYC",
+             "versions": {"mujoco": "9.9.9", "pin": None}}
+    text = reproduce.render({**META, "reruns": [rerun]}, [("stuck", _summary())], {})
+    assert ("Re-run on w with `c` (1 run in parallel; on AMD EPYC, mujoco 9.9.9, pin not installed), after a change "
+            "that only they exercise: stuck.") in text
 
 
 def test_merge_needs_rows_and_an_existing_report(tmp_path, monkeypatch, capsys):
@@ -218,3 +224,8 @@ def test_the_report_names_the_package_versions_it_ran_with(tmp_path):
     assert f", mujoco {metadata.version('mujoco')}, pin {metadata.version('pin')}, piqp " in first
     # a report written before reports recorded versions keeps the old sentence
     assert reproduce.machine_line(META) == "Machine: x86_64, 2 cores, Python 3.11; 2 runs in parallel; now."
+    # a row merged in later records where and with what it ran
+    assert reproduce.main([*argv, "--merge"]) == 0
+    rerun = _json.loads(out.with_suffix(".json").read_text())["_meta"]["reruns"][-1]
+    assert rerun["versions"] == meta["versions"] and rerun["machine"] == meta["machine"]
+    assert f"; on {meta['machine']}, mujoco {metadata.version('mujoco')}, " in out.read_text()
