@@ -249,8 +249,8 @@ def markdown(report: dict) -> str:
         "`qp` / `lp` solve the recorded stream of `bench/problems/` warm with the `proxsuite` backend "
         f"({'all' if report['limit'] <= 0 else 'the first ' + str(report['limit'])} problems), "
         f"`closed-loop` runs the default task {report['duration_s']:g} s with it. "
-        "*distinct* = how many different results (SHA-256 of every solution x, or of the plant's "
-        "physics series) the runs gave: 1 = bit-reproducible.",
+        "*distinct* = how many different results (SHA-256 of every solution x, or of the run's "
+        "recorded physics, torques and force-QP solutions) the runs gave: 1 = bit-reproducible.",
         "",
         "| job | condition | ProxSuite module | distinct results | iterations | failed solves | median µs | p99 µs |",
         "|---|---|---|---|---|---|---|---|",

@@ -47,10 +47,11 @@ ProxQP 0.8.0 warm-started force-QP streams are not bitwise reproducible between
 processes (same data, same settings: different iterates and iteration counts; the LP
 stream, cold solves and PIQP are reproducible), so rare failures move from tick to tick
 between runs. It is the memory layout, not the data: ProxSuite's package loads its AVX2
-build on this machine's CPU, and with the layout fixed (``setarch -R``,
-``PYTHONHASHSEED=0``) or with its plain build instead, every run is the same to the last
-bit, closed loop too, at the same speed (``bench/proxsuite_determinism.py``,
-``bench/results/proxsuite_determinism.md``).
+build on this machine's CPU; 16 fresh processes gave 5 different results on the recorded
+force-QP stream and 2 in a 5 s closed loop. With the layout fixed (``setarch -R``,
+``PYTHONHASHSEED=0``) or with the plain build instead, all 16 were the same to the last
+bit in each job, closed loop too, at the same speed (``bench/proxsuite_determinism.py``,
+``bench/results/proxsuite_determinism.md``). ``ProxsuiteQP.library`` names the build loaded.
 
 Settings are read when the ``QP`` object is (re)built: after changing an attribute call
 :meth:`reset`.
