@@ -67,11 +67,7 @@ def solver_libraries(name: str) -> dict[str, str]:
     Raises:
         UnknownSolverError: ``name`` is not a registered backend (message lists them).
     """
-    for kind, registry in (("LP", LP_BACKENDS), ("QP", QP_BACKENDS)):
-        if not isinstance(name, str) or name not in registry:
-            valid = ", ".join(repr(k) for k in registry)
-            raise UnknownSolverError(f"unknown {kind} solver {name!r}; valid names: {valid}")
-    return {"lp": LP_BACKENDS[name].library, "qp": QP_BACKENDS[name].library}
+    return {"lp": _backend("LP", LP_BACKENDS, name).library, "qp": _backend("QP", QP_BACKENDS, name).library}
 
 
 def available_solvers() -> dict[str, list[str]]:
@@ -79,14 +75,20 @@ def available_solvers() -> dict[str, list[str]]:
     return {"lp": list(LP_BACKENDS), "qp": list(QP_BACKENDS)}
 
 
-def _make(kind: str, registry: dict, name: str, settings: dict):
+def _backend(kind: str, registry: dict, name: str):
+    """The backend class registered as ``name``, or :class:`UnknownSolverError` listing the
+    valid names."""
     try:
-        cls = registry[name]
+        return registry[name]
     except (KeyError, TypeError):  # TypeError: unhashable name
         valid = ", ".join(repr(k) for k in registry)
         raise UnknownSolverError(
             f"unknown {kind} solver {name!r}; valid names: {valid}"
         ) from None
+
+
+def _make(kind: str, registry: dict, name: str, settings: dict):
+    cls = _backend(kind, registry, name)
     accepted = cls.setting_names()
     unknown = [k for k in settings if k not in accepted]
     if unknown:
